@@ -1,1 +1,223 @@
-fn main() {}
+//! `warl`: one binary for every role of the WARL actor-learner system and its tools.
+
+mod plot;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+use warl_sim::explore::{explore, ExploreParams};
+use warl_sim::{EnvConfig, JointModel};
+
+#[derive(Parser)]
+#[command(
+    name = "warl",
+    version,
+    about = "Wrench-Augmented Reinforcement Learning for legged robots"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// The exploration experiment of the paper (Sec. II-B, Fig. 2).
+    Explore(ExploreArgs),
+    /// Benchmarks (`warl bench sim`, `warl bench ppo`).
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+/// Robot and task selection shared by commands: a built-in name or a path to a `.toml`.
+#[derive(Args, Clone)]
+struct EnvArgs {
+    /// Robot: `go2`, `kleiyn`, or a robot TOML file.
+    #[arg(long, default_value = "go2")]
+    robot: String,
+    /// Joint model override: `impulse` or `multibody` (default: configs/sim.toml).
+    #[arg(long, value_parser = parse_joint_model)]
+    joint_model: Option<JointModel>,
+    /// rapier solver iterations override (default: configs/sim.toml).
+    #[arg(long)]
+    solver_iterations: Option<usize>,
+}
+
+fn parse_joint_model(s: &str) -> Result<JointModel, String> {
+    match s {
+        "impulse" => Ok(JointModel::Impulse),
+        "multibody" => Ok(JointModel::Multibody),
+        _ => Err(format!("`{s}`: expected `impulse` or `multibody`")),
+    }
+}
+
+impl EnvArgs {
+    fn config(&self, task: &str) -> Result<EnvConfig> {
+        let mut c = EnvConfig::load(&self.robot, task)?;
+        if let Some(m) = self.joint_model {
+            c.sim.joint_model = m;
+        }
+        if let Some(n) = self.solver_iterations {
+            c.sim.solver_iterations = n;
+        }
+        c.sim.validate()?;
+        Ok(c)
+    }
+}
+
+#[derive(Args)]
+struct ExploreArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    #[arg(long, default_value_t = 100)]
+    robots: usize,
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f32,
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Draw the trajectories per scale (top view and height over time) to this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Whole environment step throughput (control, physics, observations, rewards, resets).
+    Sim(BenchSimArgs),
+}
+
+#[derive(Args)]
+struct BenchSimArgs {
+    #[command(flatten)]
+    env: EnvArgs,
+    #[arg(long, default_value = "reach")]
+    task: String,
+    #[arg(long, default_value_t = 64)]
+    envs: usize,
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Explore(a) => cmd_explore(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => cmd_bench_sim(a),
+    }
+}
+
+fn cmd_explore(a: ExploreArgs) -> Result<()> {
+    anyhow::ensure!(a.robots > 0, "--robots: must be at least 1");
+    anyhow::ensure!(
+        a.seconds > 0.0 && a.seconds <= 600.0,
+        "--seconds: must be in (0, 600]"
+    );
+    let cfg = a.env.config("explore")?;
+    let params = ExploreParams {
+        robots: a.robots,
+        seconds: a.seconds,
+        threads: a.threads,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let report = explore(cfg, &params)?;
+    if let Some(path) = &a.plot {
+        let dt = a.seconds as f64
+            / report
+                .scales
+                .first()
+                .map(|s| s.trajectories.first().map_or(1, |t| t.len().max(1)))
+                .unwrap_or(1) as f64;
+        let mut charts = Vec::new();
+        for s in &report.scales {
+            let name = format!("f_max {} N, tau_max {} N m", s.force_max, s.torque_max);
+            let top = s
+                .trajectories
+                .iter()
+                .enumerate()
+                .map(|(i, t)| plot::Series {
+                    label: format!("{i}"),
+                    points: t.iter().map(|d| (d[0] as f64, d[1] as f64)).collect(),
+                });
+            charts.push((
+                format!("{name}: top view"),
+                "x (m)",
+                "y (m)",
+                top.collect(),
+                false,
+                true,
+            ));
+        }
+        for s in &report.scales {
+            let name = format!("f_max {} N, tau_max {} N m", s.force_max, s.torque_max);
+            let z = s
+                .trajectories
+                .iter()
+                .enumerate()
+                .map(|(i, t)| plot::Series {
+                    label: format!("{i}"),
+                    points: t
+                        .iter()
+                        .enumerate()
+                        .map(|(k, d)| (k as f64 * dt, d[2] as f64))
+                        .collect(),
+                });
+            charts.push((
+                format!("{name}: height"),
+                "t (s)",
+                "z - z0 (m)",
+                z.collect(),
+                false,
+                false,
+            ));
+        }
+        plot::grid(path, report.scales.len(), &charts)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!(
+            "robot {} | {} robots | {} s",
+            report.robot, report.robots, report.seconds
+        );
+        for s in &report.scales {
+            println!(
+                "  ({:>6} N, {:>5} N m): horizontal median {:.2} m, p90 {:.2}, max {:.2} | vertical median {:.2} m, max {:.2}",
+                s.force_max, s.torque_max, s.horizontal_m.median, s.horizontal_m.p90, s.horizontal_m.max,
+                s.vertical_m.median, s.vertical_m.max
+            );
+        }
+    }
+    Ok(())
+}
+
+fn cmd_bench_sim(a: BenchSimArgs) -> Result<()> {
+    anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
+    anyhow::ensure!(a.threads > 0, "--threads: must be at least 1");
+    let cfg = a.env.config(&a.task)?;
+    let r = warl_sim::bench::bench_sim(cfg, a.envs, a.threads, a.seconds).context("bench sim")?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "{} envs x {} threads ({}, {} solver iterations): {:.0} policy steps/s, {:.1} core-us per physics step",
+            r.envs, r.threads, r.joint_model, r.solver_iterations, r.policy_steps_per_s, r.physics_step_us
+        );
+    }
+    Ok(())
+}

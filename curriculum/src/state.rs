@@ -1,0 +1,683 @@
+//! The Switching Curriculum (paper Algorithm 1, Sec. III-C) as a state machine driven by
+//! episode outcomes ([`SwitchingCurriculum::record_episode`]) and iteration boundaries
+//! ([`SwitchingCurriculum::end_iteration`]).
+//!
+//! Algorithm 1, read literally:
+//!
+//! ```text
+//! alpha = 1
+//! while alpha > epsilon:                                   (outer loop, line 2)
+//!     Joint+Wrench: apply alpha * pi_w, update pi_j and pi_w, store successful sequences
+//!         until zeta >= gamma and |delta_zeta| <= delta     (line 4)
+//!     freeze pi_w; alpha <- sigma * alpha                   (line 11)
+//!     Joint-only adaptation: apply sigma * W_saved(t), update pi_j
+//!         until zeta >= gamma and |delta_zeta| <= delta     (line 13)
+//! return pi_j
+//! ```
+//!
+//! The end test `alpha > epsilon` is the outer while condition, so it is evaluated after
+//! each adaptation phase, never between the decay and the adaptation: the adaptation at the
+//! last alpha (0.8^21 = 0.0092 with the paper's values) is still run, and the curriculum is
+//! [`Phase::Done`] once it converges. The test is `alpha > epsilon` to continue (Algorithm
+//! 1), i.e. done when `alpha <= epsilon`; the text's "until alpha < epsilon" differs only at
+//! exact equality. In `Done` the actors apply no wrench and training continues joint-only.
+//!
+//! A phase also ends when it has run `max_phase_iterations` iterations (a safety valve, not
+//! in the paper); that is reported as [`SwitchReason::Cap`].
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{CurriculumConfig, Mode};
+use crate::error::{state_err, CurriculumError, Result};
+use crate::saved_wrench::{
+    check_finite, BlendParams, SavedWrench, Wrench, WrenchBuffer, ZERO_WRENCH,
+};
+use crate::zeta::ZetaTracker;
+
+/// Version of the serialised format written by [`SwitchingCurriculum::save`].
+pub const STATE_FORMAT: u32 = 1;
+
+/// Phase of Algorithm 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Joint+Wrench learning: pi_j and pi_w trained under `alpha * w_t` (lines 3-10).
+    JointWrench,
+    /// Joint-only adaptation: pi_w frozen, pi_j trained under `sigma * W_saved(t)`
+    /// (lines 12-18).
+    Adaptation,
+    /// Curriculum finished (or Baseline): joint-only, no wrench.
+    Done,
+}
+
+impl Phase {
+    /// snake_case name for telemetry: `joint_wrench`, `adaptation`, `done`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::JointWrench => "joint_wrench",
+            Phase::Adaptation => "adaptation",
+            Phase::Done => "done",
+        }
+    }
+}
+
+/// What the actors must apply to the torso in the current phase.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum WrenchSource {
+    /// `alpha * pi_w(s_t)` (Algorithm 1 line 7; Eqs. 7, 8 with this alpha). pi_w is trained.
+    Policy {
+        /// Current alpha.
+        alpha: f64,
+    },
+    /// `scale * W_saved(t)`, `scale = sigma` (Algorithm 1 line 16): the saved sequences hold
+    /// the wrench actually applied at the previous alpha, so after `alpha <- sigma alpha`
+    /// this is the raw wrench times the new alpha. t is the policy step in the episode;
+    /// `W_saved(t)` is zero beyond its length.
+    Replay {
+        /// sigma.
+        scale: f64,
+    },
+    /// No wrench (curriculum done, or Baseline).
+    None,
+}
+
+/// Why a phase ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwitchReason {
+    /// `zeta >= gamma` and `|delta_zeta| <= delta` (and `min_phase_episodes` reached).
+    Converged,
+    /// `phase_iterations` reached `max_phase_iterations`.
+    Cap,
+}
+
+/// A phase switch, returned by [`SwitchingCurriculum::end_iteration`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Transition {
+    /// Phase that ended.
+    pub from: Phase,
+    /// Phase that begins.
+    pub to: Phase,
+    /// Why it ended.
+    pub reason: SwitchReason,
+    /// alpha during the phase that ended.
+    pub alpha_before: f64,
+    /// alpha from now on.
+    pub alpha_after: f64,
+    /// Cycle (outer-loop pass) from now on.
+    pub cycle: u64,
+    /// Global iteration count at the switch (the iteration that ended the phase included).
+    pub iteration: u64,
+    /// Length of the phase that ended, in iterations.
+    pub phase_iterations: u64,
+    /// Episodes that ended in the phase that ended.
+    pub episodes_in_phase: u64,
+    /// zeta at the end of the phase (0 if no episode ended in it).
+    pub zeta: f64,
+    /// delta_zeta of the last iteration of the phase.
+    pub delta_zeta: Option<f64>,
+    /// Saved-wrench version that the next phase uses (replays, for an adaptation phase).
+    pub saved_wrench_version: u64,
+}
+
+/// Result of recording one episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordOutcome {
+    /// Counted towards zeta; no sequence stored.
+    Counted,
+    /// Counted, and its wrench sequence stored in the buffer.
+    Stored,
+    /// Counted, stored, and the buffer reached N^succ: `W_saved` now has this version.
+    SavedWrenchUpdated {
+        /// New saved-wrench version.
+        version: u64,
+    },
+    /// Ignored: the episode belongs to an earlier phase
+    /// ([`SwitchingCurriculum::record_episode_in_phase`]).
+    Stale,
+}
+
+/// Numbers for a `CurriculumState` telemetry message.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CurriculumSummary {
+    /// Ablation mode, kebab-case (`warl`, `no-switch`, `no-wrench-reward`, `baseline`).
+    pub mode: &'static str,
+    /// Phase, snake_case (`joint_wrench`, `adaptation`, `done`).
+    pub phase: &'static str,
+    /// Outer-loop pass of Algorithm 1 (0-based); alpha = sigma^cycle in Joint+Wrench.
+    pub cycle: u64,
+    /// Number of phase switches so far (tags episodes with their phase).
+    pub phase_serial: u64,
+    /// Curriculum coefficient alpha.
+    pub alpha: f64,
+    /// zeta; 0 while `episodes_in_phase` is 0.
+    pub zeta: f64,
+    /// delta_zeta of the last iteration; `None` when undefined.
+    pub delta_zeta: Option<f64>,
+    /// Iterations ended since the start.
+    pub iteration: u64,
+    /// Iterations ended in the current phase.
+    pub phase_iterations: u64,
+    /// Episodes ended in the current phase.
+    pub episodes_in_phase: u64,
+    /// Version of `W_saved` (0: nothing saved).
+    pub saved_wrench_version: u64,
+    /// Steps in `W_saved`.
+    pub saved_wrench_len: u64,
+    /// Successful sequences waiting in the buffer.
+    pub buffer_len: u64,
+    /// Whether the phase cap has ever ended a phase.
+    pub cap_fired: bool,
+    /// How many phases the cap ended.
+    pub cap_fires: u64,
+}
+
+/// Serialised form of the whole curriculum (what [`SwitchingCurriculum::save`] writes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurriculumSnapshot {
+    format: u32,
+    config: CurriculumConfig,
+    phase: Phase,
+    alpha: f64,
+    decays: u32,
+    cycle: u64,
+    iteration: u64,
+    phase_iterations: u64,
+    phase_serial: u64,
+    zeta_tracker: ZetaTracker,
+    delta_zeta: Option<f64>,
+    cap_fires: u64,
+    last_transition: Option<Transition>,
+    buffer: WrenchBuffer,
+}
+
+/// Algorithm 1 as a state machine, plus the saved-wrench buffer of Sec. III-D.
+///
+/// Serialisable as a whole (state, buffer and `W_saved`); deserialising validates.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(try_from = "CurriculumSnapshot")]
+pub struct SwitchingCurriculum {
+    s: CurriculumSnapshot,
+}
+
+impl Serialize for SwitchingCurriculum {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.s.serialize(serializer)
+    }
+}
+
+impl TryFrom<CurriculumSnapshot> for SwitchingCurriculum {
+    type Error = CurriculumError;
+    fn try_from(s: CurriculumSnapshot) -> Result<Self> {
+        validate_snapshot(&s)?;
+        Ok(Self { s })
+    }
+}
+
+impl SwitchingCurriculum {
+    /// Algorithm 1 line 1: alpha = 1, Joint+Wrench phase (Baseline: alpha = 0, Done).
+    pub fn new(config: CurriculumConfig) -> Result<Self> {
+        config.validate()?;
+        let baseline = config.mode == Mode::Baseline;
+        Ok(Self {
+            s: CurriculumSnapshot {
+                format: STATE_FORMAT,
+                phase: if baseline {
+                    Phase::Done
+                } else {
+                    Phase::JointWrench
+                },
+                alpha: if baseline { 0.0 } else { 1.0 },
+                config,
+                decays: 0,
+                cycle: 0,
+                iteration: 0,
+                phase_iterations: 0,
+                phase_serial: 0,
+                zeta_tracker: ZetaTracker::default(),
+                delta_zeta: None,
+                cap_fires: 0,
+                last_transition: None,
+                buffer: WrenchBuffer::new(),
+            },
+        })
+    }
+
+    /// Records one finished episode of the current phase.
+    ///
+    /// `wrench` is the body-frame wrench sequence actually applied in the episode (indexed
+    /// by policy step). It is stored only for successful episodes in the Joint+Wrench phase
+    /// of a mode that replays it (Algorithm 1 line 9, "Store wrench sequences from
+    /// successful episodes"; not in the adaptation phase, not in w/o Switch or Baseline).
+    /// A wrench with a NaN or infinite value is an error and nothing is recorded.
+    pub fn record_episode(
+        &mut self,
+        success: bool,
+        wrench: Option<&[Wrench]>,
+    ) -> Result<RecordOutcome> {
+        if let Some(w) = wrench {
+            check_finite(w)?;
+        }
+        let cfg = &self.s.config;
+        self.s.zeta_tracker.record(success, cfg.zeta);
+        let store = success && self.s.phase == Phase::JointWrench && cfg.mode.uses_adaptation();
+        match (store, wrench) {
+            (true, Some(w)) => {
+                let params = BlendParams {
+                    n_succ: cfg.n_succ,
+                    eta: cfg.eta,
+                    kappa: cfg.kappa,
+                };
+                Ok(match self.s.buffer.push(w, params)? {
+                    Some(version) => RecordOutcome::SavedWrenchUpdated { version },
+                    None => RecordOutcome::Stored,
+                })
+            }
+            _ => Ok(RecordOutcome::Counted),
+        }
+    }
+
+    /// Like [`Self::record_episode`], but ignores the episode ([`RecordOutcome::Stale`]) if
+    /// `phase_serial` is not the current [`Self::phase_serial`]: an episode that ran (partly)
+    /// under the previous phase's wrench should neither count towards the new phase's zeta
+    /// nor be stored. Actors tag each episode with the serial at its reset.
+    pub fn record_episode_in_phase(
+        &mut self,
+        phase_serial: u64,
+        success: bool,
+        wrench: Option<&[Wrench]>,
+    ) -> Result<RecordOutcome> {
+        if phase_serial != self.s.phase_serial {
+            return Ok(RecordOutcome::Stale);
+        }
+        self.record_episode(success, wrench)
+    }
+
+    /// Ends one learning iteration: computes delta_zeta and applies the switch rule of
+    /// Algorithm 1 (lines 4 and 13: a phase ends when `zeta >= gamma` and
+    /// `|delta_zeta| <= delta`, here also requiring `min_phase_episodes`), or the cap.
+    pub fn end_iteration(&mut self) -> Option<Transition> {
+        let s = &mut self.s;
+        s.iteration = s.iteration.saturating_add(1);
+        s.phase_iterations = s.phase_iterations.saturating_add(1);
+        s.delta_zeta = s
+            .zeta_tracker
+            .end_iteration(s.config.zeta, s.config.delta_zeta_unit);
+        if s.phase == Phase::Done {
+            return None;
+        }
+        let zeta = s.zeta_tracker.zeta(s.config.zeta);
+        let converged = match (zeta, s.delta_zeta) {
+            (Some(z), Some(dz)) => {
+                z >= s.config.gamma
+                    && dz.abs() <= s.config.delta
+                    && s.zeta_tracker.episodes() >= s.config.min_phase_episodes
+            }
+            _ => false,
+        };
+        let capped = s
+            .config
+            .max_phase_iterations
+            .is_some_and(|m| s.phase_iterations >= m);
+        if converged {
+            Some(self.switch(SwitchReason::Converged))
+        } else if capped {
+            Some(self.switch(SwitchReason::Cap))
+        } else {
+            None
+        }
+    }
+
+    fn switch(&mut self, reason: SwitchReason) -> Transition {
+        let s = &mut self.s;
+        let from = s.phase;
+        let alpha_before = s.alpha;
+        let to = match from {
+            // Line 11: freeze pi_w, alpha <- sigma alpha, then adaptation (Warl modes), or
+            // straight to the next Joint+Wrench phase (w/o Switch) unless the outer while
+            // condition alpha > epsilon fails.
+            Phase::JointWrench => {
+                s.decays = s.decays.saturating_add(1);
+                s.alpha = s.config.sigma.powi(s.decays.min(i32::MAX as u32) as i32);
+                if s.config.mode.uses_adaptation() {
+                    Phase::Adaptation
+                } else if s.alpha > s.config.epsilon {
+                    s.cycle += 1;
+                    Phase::JointWrench
+                } else {
+                    Phase::Done
+                }
+            }
+            // End of the outer loop body: check alpha > epsilon (line 2).
+            Phase::Adaptation => {
+                if s.alpha > s.config.epsilon {
+                    s.cycle += 1;
+                    Phase::JointWrench
+                } else {
+                    Phase::Done
+                }
+            }
+            Phase::Done => Phase::Done,
+        };
+        let t = Transition {
+            from,
+            to,
+            reason,
+            alpha_before,
+            alpha_after: s.alpha,
+            cycle: s.cycle,
+            iteration: s.iteration,
+            phase_iterations: s.phase_iterations,
+            episodes_in_phase: s.zeta_tracker.episodes(),
+            zeta: s.zeta_tracker.zeta(s.config.zeta).unwrap_or(0.0),
+            delta_zeta: s.delta_zeta,
+            saved_wrench_version: s.buffer.saved().version,
+        };
+        if reason == SwitchReason::Cap {
+            s.cap_fires += 1;
+            tracing::warn!(
+                phase = from.as_str(),
+                phase_iterations = s.phase_iterations,
+                zeta = t.zeta,
+                delta_zeta = ?t.delta_zeta,
+                "curriculum phase hit max_phase_iterations without converging; switching anyway"
+            );
+        }
+        tracing::info!(
+            from = from.as_str(),
+            to = to.as_str(),
+            reason = ?reason,
+            alpha = s.alpha,
+            cycle = s.cycle,
+            iteration = s.iteration,
+            phase_iterations = s.phase_iterations,
+            zeta = t.zeta,
+            "curriculum phase switch"
+        );
+        if to == Phase::Adaptation && s.buffer.saved().is_empty() {
+            tracing::warn!(
+                "entering adaptation with an empty saved wrench: the replay applies zero wrench"
+            );
+        }
+        s.phase = to;
+        s.phase_iterations = 0;
+        s.phase_serial += 1;
+        s.zeta_tracker = ZetaTracker::default();
+        s.delta_zeta = None;
+        s.last_transition = Some(t.clone());
+        t
+    }
+
+    /// What the actors apply now: `alpha * pi_w`, `sigma * W_saved(t)` or nothing.
+    pub fn applied_wrench_scale(&self) -> WrenchSource {
+        match self.s.phase {
+            Phase::JointWrench => WrenchSource::Policy {
+                alpha: self.s.alpha,
+            },
+            Phase::Adaptation => WrenchSource::Replay {
+                scale: self.s.config.sigma,
+            },
+            Phase::Done => WrenchSource::None,
+        }
+    }
+
+    /// The wrench to apply at policy step `t` given the wrench policy's output
+    /// `policy_wrench` *before* the alpha factor of Eqs. 7, 8 (ignored outside
+    /// Joint+Wrench).
+    pub fn applied_wrench(&self, t: usize, policy_wrench: &Wrench) -> Wrench {
+        let scale = |w: &Wrench, k: f64| -> Wrench {
+            std::array::from_fn(|c| (f64::from(w[c]) * k) as f32)
+        };
+        match self.applied_wrench_scale() {
+            WrenchSource::Policy { alpha } => scale(policy_wrench, alpha),
+            WrenchSource::Replay { scale: k } => scale(&self.s.buffer.saved().at(t), k),
+            WrenchSource::None => ZERO_WRENCH,
+        }
+    }
+
+    /// Whether pi_w is trained now (Joint+Wrench only; frozen in adaptation, line 11).
+    pub fn wrench_policy_trainable(&self) -> bool {
+        self.s.phase == Phase::JointWrench
+    }
+
+    /// Telemetry numbers (see [`CurriculumSummary`]).
+    pub fn summary(&self) -> CurriculumSummary {
+        let s = &self.s;
+        CurriculumSummary {
+            mode: s.config.mode.as_str(),
+            phase: s.phase.as_str(),
+            cycle: s.cycle,
+            phase_serial: s.phase_serial,
+            alpha: s.alpha,
+            zeta: self.zeta().unwrap_or(0.0),
+            delta_zeta: s.delta_zeta,
+            iteration: s.iteration,
+            phase_iterations: s.phase_iterations,
+            episodes_in_phase: s.zeta_tracker.episodes(),
+            saved_wrench_version: s.buffer.saved().version,
+            saved_wrench_len: s.buffer.saved().len() as u64,
+            buffer_len: s.buffer.len() as u64,
+            cap_fired: s.cap_fires > 0,
+            cap_fires: s.cap_fires,
+        }
+    }
+
+    /// Alias of [`Self::summary`].
+    pub fn to_state_fields(&self) -> CurriculumSummary {
+        self.summary()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CurriculumConfig {
+        &self.s.config
+    }
+    /// Ablation mode.
+    pub fn mode(&self) -> Mode {
+        self.s.config.mode
+    }
+    /// Current phase.
+    pub fn phase(&self) -> Phase {
+        self.s.phase
+    }
+    /// Curriculum coefficient alpha (= sigma^decays; 0 for Baseline).
+    pub fn alpha(&self) -> f64 {
+        self.s.alpha
+    }
+    /// Number of `alpha <- sigma alpha` steps so far.
+    pub fn decays(&self) -> u32 {
+        self.s.decays
+    }
+    /// Outer-loop pass of Algorithm 1 (0-based).
+    pub fn cycle(&self) -> u64 {
+        self.s.cycle
+    }
+    /// Iterations ended since the start.
+    pub fn iteration(&self) -> u64 {
+        self.s.iteration
+    }
+    /// Iterations ended in the current phase.
+    pub fn phase_iterations(&self) -> u64 {
+        self.s.phase_iterations
+    }
+    /// Number of phase switches so far.
+    pub fn phase_serial(&self) -> u64 {
+        self.s.phase_serial
+    }
+    /// Episodes ended in the current phase.
+    pub fn episodes_in_phase(&self) -> u64 {
+        self.s.zeta_tracker.episodes()
+    }
+    /// zeta now (includes episodes of the running iteration); `None` before the first
+    /// episode of the phase.
+    pub fn zeta(&self) -> Option<f64> {
+        self.s.zeta_tracker.zeta(self.s.config.zeta)
+    }
+    /// delta_zeta of the last ended iteration; `None` when undefined.
+    pub fn delta_zeta(&self) -> Option<f64> {
+        self.s.delta_zeta
+    }
+    /// Whether the phase cap has ever ended a phase.
+    pub fn cap_fired(&self) -> bool {
+        self.s.cap_fires > 0
+    }
+    /// How many phases the cap ended.
+    pub fn cap_fires(&self) -> u64 {
+        self.s.cap_fires
+    }
+    /// The most recent phase switch.
+    pub fn last_transition(&self) -> Option<&Transition> {
+        self.s.last_transition.as_ref()
+    }
+    /// `W_saved`.
+    pub fn saved_wrench(&self) -> &SavedWrench {
+        self.s.buffer.saved()
+    }
+    /// `W_saved(t)`, zero beyond its length (not scaled by sigma; see
+    /// [`Self::applied_wrench`]).
+    pub fn saved_wrench_at(&self, t: usize) -> Wrench {
+        self.s.buffer.saved().at(t)
+    }
+    /// The buffer of successful sequences.
+    pub fn buffer(&self) -> &WrenchBuffer {
+        &self.s.buffer
+    }
+    /// The serialisable snapshot.
+    pub fn snapshot(&self) -> &CurriculumSnapshot {
+        &self.s
+    }
+}
+
+/// Consistency checks for a deserialised state; errors name the field.
+fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
+    if s.format != STATE_FORMAT {
+        return Err(state_err(
+            "format",
+            format!("is {}, this build reads {STATE_FORMAT}", s.format),
+        ));
+    }
+    s.config.validate().map_err(|e| match e {
+        CurriculumError::InvalidConfig { field, reason } => {
+            state_err(format!("config.{field}"), reason)
+        }
+        other => other,
+    })?;
+    let c = &s.config;
+    if !(s.alpha.is_finite() && (0.0..=1.0).contains(&s.alpha)) {
+        return Err(state_err(
+            "alpha",
+            format!("must be finite and in [0, 1], got {}", s.alpha),
+        ));
+    }
+    if c.mode == Mode::Baseline {
+        if s.alpha != 0.0 || s.phase != Phase::Done || s.decays != 0 || s.cycle != 0 {
+            return Err(state_err(
+                "phase",
+                "baseline requires phase done, alpha 0, decays 0, cycle 0",
+            ));
+        }
+        if !s.buffer.is_empty() || s.buffer.saved().version != 0 {
+            return Err(state_err("buffer", "baseline stores no wrench sequences"));
+        }
+    } else {
+        let expect = c.sigma.powi(s.decays.min(i32::MAX as u32) as i32);
+        if (s.alpha - expect).abs() > 1e-9 * expect.max(1e-300) {
+            return Err(state_err(
+                "alpha",
+                format!(
+                    "is {} but sigma^decays = {}^{} = {expect}",
+                    s.alpha, c.sigma, s.decays
+                ),
+            ));
+        }
+        let decays = u64::from(s.decays);
+        let (cycle_ok, phase_ok) = match s.phase {
+            Phase::JointWrench => (decays == s.cycle, s.alpha > c.epsilon),
+            Phase::Adaptation => (decays == s.cycle + 1, c.mode.uses_adaptation()),
+            Phase::Done => (decays == s.cycle + 1, s.alpha <= c.epsilon),
+        };
+        if !cycle_ok {
+            return Err(state_err(
+                "cycle",
+                format!(
+                    "{} is inconsistent with decays {} in phase {}",
+                    s.cycle,
+                    s.decays,
+                    s.phase.as_str()
+                ),
+            ));
+        }
+        if !phase_ok {
+            return Err(state_err(
+                "phase",
+                format!(
+                    "{} is inconsistent with mode {} and alpha {}",
+                    s.phase.as_str(),
+                    c.mode.as_str(),
+                    s.alpha
+                ),
+            ));
+        }
+    }
+    if s.phase_iterations > s.iteration {
+        return Err(state_err(
+            "phase_iterations",
+            format!("{} exceeds iteration {}", s.phase_iterations, s.iteration),
+        ));
+    }
+    if let (Some(m), Phase::JointWrench | Phase::Adaptation) = (c.max_phase_iterations, s.phase) {
+        if s.phase_iterations >= m {
+            return Err(state_err(
+                "phase_iterations",
+                format!(
+                    "{} reached max_phase_iterations {m} without a switch",
+                    s.phase_iterations
+                ),
+            ));
+        }
+    }
+    if s.phase_serial > s.iteration {
+        return Err(state_err(
+            "phase_serial",
+            format!("{} exceeds iteration {}", s.phase_serial, s.iteration),
+        ));
+    }
+    if let Some(dz) = s.delta_zeta {
+        if !dz.is_finite() || dz.abs() > 1.0 + 1e-9 {
+            return Err(state_err(
+                "delta_zeta",
+                format!("must be finite and in [-1, 1], got {dz}"),
+            ));
+        }
+    }
+    if s.cap_fires > s.phase_serial {
+        return Err(state_err(
+            "cap_fires",
+            format!(
+                "{} exceeds the number of switches {}",
+                s.cap_fires, s.phase_serial
+            ),
+        ));
+    }
+    if let Some(t) = &s.last_transition {
+        let nums = [
+            ("alpha_before", t.alpha_before),
+            ("alpha_after", t.alpha_after),
+            ("zeta", t.zeta),
+            ("delta_zeta", t.delta_zeta.unwrap_or(0.0)),
+        ];
+        for (name, v) in nums {
+            if !v.is_finite() {
+                return Err(state_err(
+                    format!("last_transition.{name}"),
+                    format!("must be finite, got {v}"),
+                ));
+            }
+        }
+    }
+    s.zeta_tracker.validate()?;
+    s.buffer.validate(c.n_succ)?;
+    Ok(())
+}

@@ -1,0 +1,554 @@
+//! State-machine, replay and persistence tests on synthetic episode streams.
+
+use warl_curriculum::{
+    CurriculumConfig, CurriculumError, DeltaZetaUnit, Mode, Phase, RecordOutcome, SwitchReason,
+    SwitchingCurriculum, Transition, Wrench, WrenchSource, ZetaConfig, ZERO_WRENCH,
+};
+
+/// Config whose phases converge as soon as delta_zeta is defined and 0: two iterations of
+/// constant success per phase.
+fn fast(mode: Mode) -> CurriculumConfig {
+    CurriculumConfig {
+        mode,
+        delta: 0.0,
+        min_phase_episodes: 0,
+        max_phase_iterations: None,
+        n_succ: 2,
+        ..Default::default()
+    }
+}
+
+/// One iteration with `successes` of `episodes` successful (successes first), every
+/// episode carrying `wrench`.
+fn iteration(
+    cur: &mut SwitchingCurriculum,
+    episodes: u32,
+    successes: u32,
+    wrench: Option<&[Wrench]>,
+) -> Option<Transition> {
+    for i in 0..episodes {
+        cur.record_episode(i < successes, wrench).unwrap();
+    }
+    cur.end_iteration()
+}
+
+fn run_to_done(cur: &mut SwitchingCurriculum, wrench: Option<&[Wrench]>) -> Vec<Transition> {
+    let mut ts = Vec::new();
+    for _ in 0..10_000 {
+        if cur.phase() == Phase::Done {
+            break;
+        }
+        ts.extend(iteration(cur, 10, 10, wrench));
+    }
+    ts
+}
+
+#[test]
+fn ramp_switches_at_the_computed_iteration() {
+    // Success rates per iteration 0.2, 0.4, 0.6, 0.8, then 1.0: after n >= 4 iterations
+    // zeta_n = 1 - 2/n and delta_zeta_n = 2 / (n (n - 1)).
+    // delta = 0.01 -> n (n - 1) >= 200 -> n = 15 (14 * 13 = 182 is not enough).
+    // gamma = 0.9 additionally needs 1 - 2/n >= 0.9 -> n = 20.
+    for (gamma, delta, unit, want) in [
+        (0.6, 0.01, DeltaZetaUnit::PerIteration, 15),
+        (0.9, 0.01, DeltaZetaUnit::PerIteration, 20),
+        (0.6, 0.001, DeltaZetaUnit::PerEpisode, 15),
+        (0.6, 0.05, DeltaZetaUnit::PerIteration, 7),
+    ] {
+        let cfg = CurriculumConfig {
+            gamma,
+            delta,
+            delta_zeta_unit: unit,
+            min_phase_episodes: 0,
+            max_phase_iterations: None,
+            ..Default::default()
+        };
+        let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+        let mut switched = None;
+        for n in 1..=100u64 {
+            let s = [2, 4, 6, 8].get(n as usize - 1).copied().unwrap_or(10);
+            if let Some(t) = iteration(&mut cur, 10, s, None) {
+                switched = Some((n, t));
+                break;
+            }
+        }
+        let (n, t) = switched.expect("no switch");
+        assert_eq!(n, want, "gamma {gamma} delta {delta} {unit:?}");
+        assert_eq!(t.iteration, want);
+        assert_eq!(t.phase_iterations, want);
+        assert_eq!(t.episodes_in_phase, 10 * want);
+        assert!((t.zeta - (1.0 - 2.0 / want as f64)).abs() < 1e-12);
+        assert_eq!(
+            (t.from, t.to, t.reason),
+            (
+                Phase::JointWrench,
+                Phase::Adaptation,
+                SwitchReason::Converged
+            )
+        );
+        assert_eq!((t.alpha_before, t.alpha_after), (1.0, 0.8));
+        // The new phase starts from scratch.
+        assert_eq!(cur.episodes_in_phase(), 0);
+        assert_eq!(cur.zeta(), None);
+        assert_eq!(cur.delta_zeta(), None);
+        assert_eq!(cur.phase_iterations(), 0);
+    }
+}
+
+#[test]
+fn no_switch_before_min_phase_episodes() {
+    let cfg = CurriculumConfig {
+        min_phase_episodes: 50,
+        ..fast(Mode::Warl)
+    };
+    let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+    for _ in 0..4 {
+        assert!(iteration(&mut cur, 10, 10, None).is_none());
+    }
+    // 50 episodes after the fifth iteration, delta_zeta = 0.
+    assert!(iteration(&mut cur, 10, 10, None).is_some());
+}
+
+#[test]
+fn empty_iterations_and_first_iteration_never_switch() {
+    let mut cur = SwitchingCurriculum::new(fast(Mode::Warl)).unwrap();
+    assert!(cur.end_iteration().is_none()); // no episodes
+    assert!(iteration(&mut cur, 10, 10, None).is_none()); // no zeta_before
+    assert!(cur.end_iteration().is_none()); // empty iteration: delta undefined
+    assert_eq!(cur.delta_zeta(), None);
+    assert!(iteration(&mut cur, 10, 10, None).is_some());
+}
+
+#[test]
+fn warl_alpha_schedule_reaches_done_after_21_decays() {
+    let mut cur = SwitchingCurriculum::new(fast(Mode::Warl)).unwrap();
+    assert_eq!(cur.alpha(), 1.0);
+    let ts = run_to_done(&mut cur, None);
+    assert_eq!(ts.len(), 42, "21 Joint+Wrench and 21 adaptation phases");
+    for (k, pair) in ts.chunks(2).enumerate() {
+        let (jw, ad) = (&pair[0], &pair[1]);
+        let a = 0.8f64.powi(k as i32);
+        assert_eq!((jw.from, jw.to), (Phase::JointWrench, Phase::Adaptation));
+        assert!((jw.alpha_before - a).abs() < 1e-12 && (jw.alpha_after - 0.8 * a).abs() < 1e-12);
+        assert_eq!(jw.cycle, k as u64);
+        assert_eq!(ad.from, Phase::Adaptation);
+        assert_eq!(
+            ad.alpha_before, ad.alpha_after,
+            "alpha changes only after Joint+Wrench"
+        );
+        if k < 20 {
+            assert_eq!((ad.to, ad.cycle), (Phase::JointWrench, k as u64 + 1));
+        } else {
+            assert_eq!((ad.to, ad.cycle), (Phase::Done, 20));
+        }
+        assert!(ts.iter().all(|t| t.phase_iterations == 2));
+    }
+    // 0.8^20 = 0.0115 > 0.01 still runs a Joint+Wrench phase; 0.8^21 = 0.0092 still gets
+    // its adaptation phase, then the outer while condition ends the curriculum.
+    assert!((ts[40].alpha_before - 0.8f64.powi(20)).abs() < 1e-15);
+    assert!((cur.alpha() - 0.8f64.powi(21)).abs() < 1e-15 && cur.alpha() < 0.01);
+    assert_eq!(cur.decays(), 21);
+    assert_eq!(cur.phase(), Phase::Done);
+    assert_eq!(cur.applied_wrench_scale(), WrenchSource::None);
+    assert_eq!(cur.iteration(), 84);
+    for _ in 0..5 {
+        assert!(iteration(&mut cur, 10, 3, None).is_none());
+    }
+    assert!(
+        (cur.zeta().unwrap() - 0.3).abs() < 1e-12,
+        "zeta still tracked when done"
+    );
+    let s = cur.summary();
+    assert_eq!(
+        (s.phase, s.mode, s.cycle, s.phase_serial),
+        ("done", "warl", 20, 42)
+    );
+    assert!(!s.cap_fired);
+}
+
+#[test]
+fn no_switch_never_adapts() {
+    let mut cur = SwitchingCurriculum::new(fast(Mode::NoSwitch)).unwrap();
+    let w = vec![[1.0f32; 6]; 4];
+    let ts = run_to_done(&mut cur, Some(&w));
+    assert_eq!(ts.len(), 21);
+    assert!(ts.iter().all(|t| t.from == Phase::JointWrench));
+    assert!(ts[..20].iter().all(|t| t.to == Phase::JointWrench));
+    assert_eq!(ts[20].to, Phase::Done);
+    for (k, t) in ts.iter().enumerate() {
+        assert!((t.alpha_after - 0.8f64.powi(k as i32 + 1)).abs() < 1e-12);
+    }
+    assert_eq!(
+        cur.saved_wrench().version,
+        0,
+        "nothing replays, nothing stored"
+    );
+    assert!(cur.buffer().is_empty());
+    assert!(!warl_curriculum::wrench_penalty_enabled(
+        Mode::NoWrenchReward
+    ));
+}
+
+#[test]
+fn no_wrench_reward_has_warl_state_machine() {
+    let mut a = SwitchingCurriculum::new(fast(Mode::Warl)).unwrap();
+    let mut b = SwitchingCurriculum::new(fast(Mode::NoWrenchReward)).unwrap();
+    let ta = run_to_done(&mut a, None);
+    let tb = run_to_done(&mut b, None);
+    assert_eq!(ta, tb);
+}
+
+#[test]
+fn baseline_is_done_with_zero_alpha() {
+    let mut cur = SwitchingCurriculum::new(fast(Mode::Baseline)).unwrap();
+    assert_eq!((cur.phase(), cur.alpha()), (Phase::Done, 0.0));
+    assert_eq!(cur.applied_wrench_scale(), WrenchSource::None);
+    assert_eq!(cur.applied_wrench(0, &[5.0; 6]), ZERO_WRENCH);
+    let w = vec![[1.0f32; 6]; 3];
+    for _ in 0..10 {
+        assert!(iteration(&mut cur, 10, 7, Some(&w)).is_none());
+    }
+    assert!((cur.zeta().unwrap() - 0.7).abs() < 1e-12);
+    assert_eq!(cur.delta_zeta(), Some(0.0));
+    assert!(cur.buffer().is_empty());
+    assert_eq!(cur.summary().mode, "baseline");
+}
+
+#[test]
+fn cap_fires_and_is_reported() {
+    let cfg = CurriculumConfig {
+        max_phase_iterations: Some(5),
+        ..fast(Mode::Warl)
+    };
+    let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+    for _ in 0..4 {
+        assert!(iteration(&mut cur, 10, 0, None).is_none());
+    }
+    let t = iteration(&mut cur, 10, 0, None).expect("cap");
+    assert_eq!(
+        (t.reason, t.from, t.to, t.phase_iterations),
+        (SwitchReason::Cap, Phase::JointWrench, Phase::Adaptation, 5)
+    );
+    assert_eq!(t.zeta, 0.0);
+    assert!(cur.cap_fired());
+    assert_eq!(cur.last_transition(), Some(&t));
+    let s = cur.summary();
+    assert!(s.cap_fired);
+    assert_eq!((s.cap_fires, s.phase, s.alpha), (1, "adaptation", 0.8));
+    // A converging phase is reported as converged, not cap.
+    iteration(&mut cur, 10, 10, None);
+    let t = iteration(&mut cur, 10, 10, None).unwrap();
+    assert_eq!(t.reason, SwitchReason::Converged);
+    assert_eq!(cur.cap_fires(), 1);
+}
+
+#[test]
+fn stores_only_successful_joint_wrench_sequences_and_replays_sigma_w_saved() {
+    let cfg = CurriculumConfig {
+        n_succ: 3,
+        delta: 0.05,
+        delta_zeta_unit: DeltaZetaUnit::PerIteration,
+        ..fast(Mode::Warl)
+    };
+    let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+    assert!(cur.wrench_policy_trainable());
+    let seq = |x: f32, len: usize| vec![[x, 0.0, 0.0, 0.0, 0.0, 0.0]; len];
+    assert_eq!(
+        cur.applied_wrench(0, &[10.0, 0.0, 0.0, 0.0, 0.0, 2.0]),
+        [10.0, 0.0, 0.0, 0.0, 0.0, 2.0]
+    );
+    assert_eq!(
+        cur.record_episode(false, Some(&seq(9.0, 3))).unwrap(),
+        RecordOutcome::Counted
+    );
+    assert_eq!(
+        cur.record_episode(true, None).unwrap(),
+        RecordOutcome::Counted
+    );
+    assert_eq!(
+        cur.record_episode(true, Some(&seq(1.0, 3))).unwrap(),
+        RecordOutcome::Stored
+    );
+    assert_eq!(
+        cur.record_episode(true, Some(&seq(3.0, 3))).unwrap(),
+        RecordOutcome::Stored
+    );
+    assert_eq!(
+        cur.record_episode(true, Some(&seq(2.0, 3))).unwrap(),
+        RecordOutcome::SavedWrenchUpdated { version: 1 }
+    );
+    assert_eq!(cur.saved_wrench().steps, seq(2.0, 3));
+    // zeta 4/5, then 14/15 (delta 0.13), then 24/25 (delta 0.027 <= 0.05): switch.
+    assert!(cur.end_iteration().is_none());
+    assert!(iteration(&mut cur, 10, 10, None).is_none());
+    let t = iteration(&mut cur, 10, 10, None).unwrap();
+    assert_eq!(t.to, Phase::Adaptation);
+    assert_eq!(t.saved_wrench_version, 1);
+    assert!(!cur.wrench_policy_trainable());
+    assert_eq!(
+        cur.applied_wrench_scale(),
+        WrenchSource::Replay { scale: 0.8 }
+    );
+    // Replay: sigma * W_saved(t), zero beyond its length; the policy output is ignored.
+    let a = cur.applied_wrench(2, &[100.0; 6]);
+    assert!((a[0] - 1.6).abs() < 1e-6 && a[1..] == [0.0; 5]);
+    assert_eq!(cur.applied_wrench(3, &[100.0; 6]), ZERO_WRENCH);
+    assert_eq!(cur.saved_wrench_at(1), seq(2.0, 1)[0]);
+    // No storing during adaptation.
+    let before = cur.buffer().clone();
+    for _ in 0..5 {
+        assert_eq!(
+            cur.record_episode(true, Some(&seq(7.0, 3))).unwrap(),
+            RecordOutcome::Counted
+        );
+    }
+    assert_eq!(cur.buffer(), &before);
+    // Non-finite wrench: error, nothing recorded.
+    let n = cur.episodes_in_phase();
+    let mut bad = seq(1.0, 2);
+    bad[1][3] = f32::INFINITY;
+    assert!(matches!(
+        cur.record_episode(true, Some(&bad)),
+        Err(CurriculumError::NonFiniteWrench {
+            step: 1,
+            component: 3
+        })
+    ));
+    assert_eq!(cur.episodes_in_phase(), n);
+}
+
+#[test]
+fn stale_episodes_are_ignored() {
+    let mut cur = SwitchingCurriculum::new(fast(Mode::Warl)).unwrap();
+    let serial = cur.phase_serial();
+    iteration(&mut cur, 10, 10, None);
+    iteration(&mut cur, 10, 10, None).unwrap();
+    assert_eq!(cur.phase_serial(), serial + 1);
+    assert_eq!(
+        cur.record_episode_in_phase(serial, true, None).unwrap(),
+        RecordOutcome::Stale
+    );
+    assert_eq!(cur.episodes_in_phase(), 0);
+    assert_eq!(
+        cur.record_episode_in_phase(serial + 1, true, None).unwrap(),
+        RecordOutcome::Counted
+    );
+    assert_eq!(cur.episodes_in_phase(), 1);
+}
+
+#[test]
+fn ema_zeta_drives_switches() {
+    let cfg = CurriculumConfig {
+        zeta: ZetaConfig::Ema { beta: 0.9 },
+        delta: 1e-3,
+        ..fast(Mode::Warl)
+    };
+    let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+    // Alternate 10 failures then 10 successes: the bias-corrected EMA moves a lot, no
+    // switch; then steady successes converge.
+    for _ in 0..5 {
+        assert!(iteration(&mut cur, 10, 0, None).is_none());
+        assert!(iteration(&mut cur, 10, 10, None).is_none());
+    }
+    let mut n = 0;
+    while iteration(&mut cur, 10, 10, None).is_none() {
+        n += 1;
+        assert!(n < 100);
+    }
+    assert_eq!(cur.phase(), Phase::Adaptation);
+}
+
+/// Drives `cur` through a fixed, varied stream and returns what happened.
+fn drive(cur: &mut SwitchingCurriculum, iters: usize) -> Vec<(Option<Transition>, String)> {
+    (0..iters)
+        .map(|i| {
+            let succ = ((i * 7) % 11) as u32;
+            let w: Vec<Wrench> = (0..(i % 5 + 1))
+                .map(|t| [t as f32, i as f32 * 0.5, 0.0, 0.1, 0.0, 0.0])
+                .collect();
+            let t = iteration(cur, 10, succ, Some(&w));
+            (t, serde_json::to_string(&cur.summary()).unwrap())
+        })
+        .collect()
+}
+
+fn resumable_cfg() -> CurriculumConfig {
+    CurriculumConfig {
+        delta: 0.05,
+        gamma: 0.3,
+        min_phase_episodes: 0,
+        max_phase_iterations: Some(7),
+        n_succ: 4,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn persistence_round_trip_continues_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("curriculum.json");
+    let mut cur = SwitchingCurriculum::new(resumable_cfg()).unwrap();
+    drive(&mut cur, 23);
+    // Mid-iteration state (pending episodes, partly filled buffer) must survive too.
+    cur.record_episode(true, Some(&[[1.0, 2.0, 3.0, 0.1, 0.2, 0.3]]))
+        .unwrap();
+    assert!(
+        cur.phase_serial() > 0 && cur.saved_wrench().version > 0,
+        "{:?}",
+        cur.summary()
+    );
+    cur.save(&path).unwrap();
+    let mut loaded = SwitchingCurriculum::load(&path).unwrap();
+    assert_eq!(loaded, cur);
+    let a = drive(&mut cur, 40);
+    let b = drive(&mut loaded, 40);
+    assert_eq!(a, b);
+    assert!(a.iter().any(|(t, _)| t.is_some()));
+    assert_eq!(loaded, cur);
+    // Overwriting works and leaves no temporary files.
+    cur.save(&path).unwrap();
+    let names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+    // Plain serde goes through the same validation.
+    let v: serde_json::Value = serde_json::from_slice(&cur.to_json().unwrap()).unwrap();
+    let back: SwitchingCurriculum = serde_json::from_value(v).unwrap();
+    assert_eq!(back, cur);
+}
+
+fn corrupted(
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> Result<SwitchingCurriculum, CurriculumError> {
+    let mut cur = SwitchingCurriculum::new(resumable_cfg()).unwrap();
+    drive(&mut cur, 23);
+    let mut v: serde_json::Value = serde_json::from_slice(&cur.to_json().unwrap()).unwrap();
+    edit(&mut v);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.json");
+    std::fs::write(&path, serde_json::to_vec(&v).unwrap()).unwrap();
+    SwitchingCurriculum::load(&path)
+}
+
+fn field_of(r: Result<SwitchingCurriculum, CurriculumError>) -> String {
+    match r {
+        Err(CurriculumError::InvalidState { field, .. }) => field,
+        other => panic!("expected InvalidState, got {other:?}"),
+    }
+}
+
+#[test]
+fn corrupted_files_are_rejected_naming_the_field() {
+    // NaN cannot be written as JSON: serde_json writes null, which must not load.
+    assert!(matches!(
+        corrupted(|v| v["alpha"] = serde_json::Value::from(f64::NAN)),
+        Err(CurriculumError::Parse { .. })
+    ));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("nan.json");
+    let cur = SwitchingCurriculum::new(resumable_cfg()).unwrap();
+    let text = String::from_utf8(cur.to_json().unwrap())
+        .unwrap()
+        .replace("\"alpha\":1.0", "\"alpha\":NaN");
+    assert!(text.contains("NaN"));
+    std::fs::write(&path, text).unwrap();
+    assert!(matches!(
+        SwitchingCurriculum::load(&path),
+        Err(CurriculumError::Parse { .. })
+    ));
+
+    assert_eq!(field_of(corrupted(|v| v["alpha"] = 1.5.into())), "alpha");
+    assert_eq!(field_of(corrupted(|v| v["alpha"] = 0.5.into())), "alpha");
+    assert_eq!(
+        field_of(corrupted(|v| v["config"]["sigma"] = 1.5.into())),
+        "config.sigma"
+    );
+    assert_eq!(field_of(corrupted(|v| v["cycle"] = 99.into())), "cycle");
+    assert_eq!(field_of(corrupted(|v| v["format"] = 2.into())), "format");
+    assert_eq!(
+        field_of(corrupted(|v| v["phase_iterations"] = 7.into())),
+        "phase_iterations"
+    );
+    assert_eq!(
+        field_of(corrupted(
+            |v| v["zeta_tracker"]["successes"] = 100_000.into()
+        )),
+        "zeta_tracker.successes"
+    );
+    assert_eq!(
+        field_of(corrupted(|v| {
+            let seq = serde_json::json!([[0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]);
+            v["buffer"]["sequences"] = serde_json::json!([seq, seq, seq, seq]);
+        })),
+        "buffer.sequences"
+    );
+    assert!(matches!(
+        corrupted(|v| v["bogus"] = 1.into()),
+        Err(CurriculumError::Parse { .. })
+    ));
+    let path = dir.path().join("trunc.json");
+    let bytes = cur.to_json().unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(matches!(
+        SwitchingCurriculum::load(&path),
+        Err(CurriculumError::Parse { .. })
+    ));
+    assert!(matches!(
+        SwitchingCurriculum::load(&dir.path().join("missing.json")),
+        Err(CurriculumError::Io { .. })
+    ));
+}
+
+/// xorshift64*: a tiny deterministic RNG so the test needs no dependency.
+struct Rng(u64);
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Paper scale: 983 episodes per iteration, success probability rising from 0.4 to 0.9
+/// with a time constant of 20 iterations. With the default config (paper values,
+/// per-episode delta_zeta) a phase lasts ~60 iterations, so 42 phases take ~2500
+/// iterations (paper: "about 2000 iterations to complete the curriculum"). With the
+/// per-iteration unit the same phase runs for hundreds of iterations.
+#[test]
+fn paper_scale_phase_length_matches_the_paper() {
+    let e = warl_curriculum::PAPER_EPISODES_PER_ITERATION.round() as u32;
+    let phase_len = |unit: DeltaZetaUnit, seed: u64| -> Option<u64> {
+        let cfg = CurriculumConfig {
+            delta_zeta_unit: unit,
+            max_phase_iterations: None,
+            ..Default::default()
+        };
+        let mut cur = SwitchingCurriculum::new(cfg).unwrap();
+        let mut rng = Rng(seed);
+        for n in 1..=300u64 {
+            let p = 0.9 - 0.5 * (-(n as f64) / 20.0).exp();
+            for _ in 0..e {
+                cur.record_episode(rng.uniform() < p, None).unwrap();
+            }
+            if let Some(t) = cur.end_iteration() {
+                return Some(t.phase_iterations);
+            }
+        }
+        None
+    };
+    for seed in [1, 2, 3] {
+        let n =
+            phase_len(DeltaZetaUnit::PerEpisode, seed * 7919).expect("per-episode phase converges");
+        assert!(
+            (40..=100).contains(&n),
+            "seed {seed}: phase of {n} iterations"
+        );
+        eprintln!(
+            "seed {seed}: per-episode {n}, per-iteration {:?}",
+            phase_len(DeltaZetaUnit::PerIteration, seed * 7919)
+        );
+        assert!(phase_len(DeltaZetaUnit::PerIteration, seed * 7919).is_none_or(|m| m > 150));
+    }
+}

@@ -1,0 +1,620 @@
+//! One environment (a robot, its terrain and its episode) and the batch of them.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::math::{Rotation, Vector};
+use rayon::prelude::*;
+
+use crate::config::{EnvConfig, TaskKind};
+use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
+use crate::task::{self, RobotState, Target};
+use crate::terrain::Terrain;
+use crate::wrench::{policy_wrench, Wrench, WrenchSource, WRENCH_ACTION_DIM};
+use crate::SimError;
+
+/// What the batch shares: configuration, terrain, and the settled start state.
+pub struct EnvSpec {
+    pub cfg: EnvConfig,
+    pub terrain: Terrain,
+    pub handles: Arc<RobotHandles>,
+    pub snapshot: Snapshot,
+    pub act: Actuation,
+    pub q_lo: Vec<f32>,
+    pub q_hi: Vec<f32>,
+    /// Base pose after settling (the episode start).
+    pub start_p: Vector,
+    pub start_rot: Rotation,
+    pub episode_steps: u32,
+    pub obs_prop: usize,
+    pub obs_priv: usize,
+}
+
+impl EnvSpec {
+    /// Builds the robot at q_def, lets it settle under PD for `settle_s`, and snapshots it.
+    pub fn new(cfg: EnvConfig) -> Result<Self, SimError> {
+        cfg.sim.validate()?;
+        cfg.robot.validate()?;
+        cfg.task.validate()?;
+        let terrain = Terrain::new(&cfg.task.terrain)?;
+        let q_def = cfg.robot.q_def.clone();
+        let mut rw = RobotWorld::build(&cfg.robot, &cfg.sim, &terrain, &q_def)?;
+        let act = Actuation::from_robot(&cfg.robot);
+        let n = q_def.len();
+        let (mut q, mut qd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let settle = (cfg.sim.settle_s / cfg.sim.dt).round() as usize;
+        for _ in 0..settle {
+            rw.joint_state(&mut q, &mut qd);
+            for j in 0..n {
+                tau[j] = act.torque(j, q_def[j], q[j], qd[j]);
+            }
+            rw.apply(&tau, Wrench::ZERO);
+            rw.step();
+        }
+        if !rw.is_sane(cfg.sim.max_body_speed) {
+            return Err(SimError::Robot(format!(
+                "robot `{}` does not settle at q_def (state blew up)",
+                cfg.robot.name
+            )));
+        }
+        let start_p = rw.torso().translation();
+        let start_rot = *rw.torso().rotation();
+        let q_lo = rw.handles.joints.iter().map(|j| j.lower).collect();
+        let q_hi = rw.handles.joints.iter().map(|j| j.upper).collect();
+        let episode_steps = (cfg.task.episode_s / cfg.sim.policy_dt()).round().max(1.0) as u32;
+        let (obs_prop, obs_priv) = task::obs_dims(cfg.task.kind, n);
+        Ok(Self {
+            snapshot: rw.snapshot(),
+            handles: rw.handles.clone(),
+            terrain,
+            act,
+            q_lo,
+            q_hi,
+            start_p,
+            start_rot,
+            episode_steps,
+            obs_prop,
+            obs_priv,
+            cfg,
+        })
+    }
+
+    pub fn num_joints(&self) -> usize {
+        self.cfg.robot.joints.len()
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_prop + self.obs_priv
+    }
+    pub fn term_names(&self) -> &'static [&'static str] {
+        task::term_names(self.cfg.task.kind)
+    }
+
+    /// Eq. (2): q_ref = q_range * clip(lambda_joint a, -1, 1) + q_def, within joint limits.
+    pub fn joint_targets(&self, a: &[f32], lambda_joint: f32, out: &mut [f32]) {
+        let r = &self.cfg.robot;
+        for j in 0..out.len() {
+            let t = r.q_range[j] * (lambda_joint * a[j]).clamp(-1.0, 1.0) + r.q_def[j];
+            out[j] = t.clamp(self.q_lo[j], self.q_hi[j]);
+        }
+    }
+
+    fn sample_target(&self, rng: &mut ChaCha8Rng) -> Target {
+        let t = &self.cfg.task;
+        let z_star = self.cfg.robot.z_star;
+        let stay = rng.random::<f32>() < t.stay_probability;
+        let ground0 = self.terrain.height(self.start_p.x, self.start_p.y);
+        let start = Vector::new(self.start_p.x, self.start_p.y, ground0 + z_star);
+        let (p, angle) = match t.kind {
+            TaskKind::Goal if !stay => {
+                let x = self.start_p.x + t.goal_distance;
+                (
+                    Vector::new(
+                        x,
+                        self.start_p.y,
+                        self.terrain.height(x, self.start_p.y) + z_star,
+                    ),
+                    0.0,
+                )
+            }
+            TaskKind::Goal => (start, 0.0),
+            _ => (start, if stay { 0.0 } else { std::f32::consts::TAU }),
+        };
+        Target {
+            p,
+            rot: Rotation::from_rotation_z(crate::math::yaw(self.start_rot)),
+            stay,
+            angle,
+            z_star,
+        }
+    }
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeReport {
+    pub env: u32,
+    pub success: bool,
+    /// Policy steps.
+    pub length: u32,
+    pub stay_in_place: bool,
+    /// Ended early (fall, or a non-finite state) rather than by the time limit.
+    pub terminated: bool,
+    pub non_finite: bool,
+    pub ret: f32,
+    /// Body-frame wrench applied at each step, kept for successful Joint+Wrench episodes
+    /// (the curriculum's saved-wrench input, Sec. III-D).
+    pub wrench: Option<Vec<[f32; 6]>>,
+}
+
+/// One robot's episode state.
+pub struct Env {
+    pub rw: RobotWorld,
+    rng: ChaCha8Rng,
+    index: u32,
+    t: u32,
+    target: Target,
+    /// Accumulated rotation about the task axis (dynamic tasks), unwrapped.
+    theta: f32,
+    ret: f32,
+    wrench_log: Vec<[f32; 6]>,
+    q: Vec<f32>,
+    qd: Vec<f32>,
+    q_ref: Vec<f32>,
+    tau: Vec<f32>,
+    last_wrench: Wrench,
+}
+
+/// Result of one env's policy step.
+pub struct EnvStep {
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub report: Option<EpisodeReport>,
+}
+
+impl Env {
+    pub fn new(spec: &EnvSpec, index: u32, seed: u64) -> Self {
+        let n = spec.num_joints();
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(index as u64 + 1)),
+        );
+        let target = spec.sample_target(&mut rng);
+        let q_def = spec.cfg.robot.q_def.clone();
+        Self {
+            rw: RobotWorld::from_snapshot(
+                &spec.snapshot,
+                spec.handles.clone(),
+                &spec.cfg.sim,
+                &q_def,
+            ),
+            rng,
+            index,
+            t: 0,
+            target,
+            theta: 0.0,
+            ret: 0.0,
+            wrench_log: Vec::new(),
+            q: q_def.clone(),
+            qd: vec![0.0; n],
+            q_ref: q_def,
+            tau: vec![0.0; n],
+            last_wrench: Wrench::ZERO,
+        }
+    }
+
+    pub fn target(&self) -> &Target {
+        &self.target
+    }
+    pub fn theta(&self) -> f32 {
+        self.theta
+    }
+    pub fn episode_step(&self) -> u32 {
+        self.t
+    }
+    /// Last applied joint torques (action order).
+    pub fn torques(&self) -> &[f32] {
+        &self.tau
+    }
+    pub fn joint_positions(&self) -> &[f32] {
+        &self.q
+    }
+
+    pub fn reset(&mut self, spec: &EnvSpec) {
+        self.rw.restore(&spec.snapshot, &spec.cfg.robot.q_def);
+        self.t = 0;
+        self.theta = 0.0;
+        self.ret = 0.0;
+        self.wrench_log.clear();
+        self.target = spec.sample_target(&mut self.rng);
+        self.q.copy_from_slice(&spec.cfg.robot.q_def);
+        self.qd.iter_mut().for_each(|x| *x = 0.0);
+        self.last_wrench = Wrench::ZERO;
+    }
+
+    /// The wrench this env applies this step, from the curriculum's source (Algorithm 1).
+    pub fn wrench_for(
+        &self,
+        spec: &EnvSpec,
+        source: &WrenchSource,
+        a_wrench: Option<&[f32]>,
+    ) -> Wrench {
+        let s = &spec.cfg.sim;
+        match source {
+            WrenchSource::None => Wrench::ZERO,
+            WrenchSource::Policy { alpha } => match a_wrench {
+                Some(a) => policy_wrench(a, s.lambda_wrench, s.f_max, s.tau_max, *alpha),
+                None => Wrench::ZERO,
+            },
+            WrenchSource::Replay { scale, saved } => saved
+                .get(self.t as usize)
+                .map(|w| Wrench::from_array(*w).scaled(*scale))
+                .unwrap_or(Wrench::ZERO),
+        }
+    }
+
+    /// Runs `decimation` physics steps toward the joint targets `q_ref` with the body-frame
+    /// wrench `wrench`, then advances the episode clock.
+    pub fn simulate(&mut self, spec: &EnvSpec, q_ref: &[f32], wrench: Wrench) {
+        let axis = task::task_axis(spec.cfg.task.kind);
+        let dt = spec.cfg.sim.dt;
+        for _ in 0..spec.cfg.sim.decimation {
+            self.rw.joint_state(&mut self.q, &mut self.qd);
+            for j in 0..self.q.len() {
+                self.tau[j] = spec.act.torque(j, q_ref[j], self.q[j], self.qd[j]);
+            }
+            let rot = *self.rw.torso().rotation();
+            self.rw.apply(&self.tau, wrench.to_world(rot));
+            self.rw.step();
+            let torso = self.rw.torso();
+            let w_body = torso.rotation().inverse() * torso.angvel();
+            self.theta += w_body.dot(axis) * dt;
+        }
+        self.rw.joint_state(&mut self.q, &mut self.qd);
+        self.last_wrench = wrench;
+        self.q_ref.clear();
+        self.q_ref.extend_from_slice(q_ref);
+        self.t += 1;
+    }
+
+    pub fn observe(&self, spec: &EnvSpec, out: &mut [f32]) {
+        let s = state_of(&self.rw, &self.q, &self.qd, spec, self.last_wrench, self.t);
+        task::observe(
+            spec.cfg.task.kind,
+            &s,
+            &self.target,
+            self.theta,
+            &spec.terrain,
+            out,
+        );
+    }
+
+    /// One policy step: act, simulate, reward, and (when the episode ends) report and reset.
+    /// `obs` receives the next observation; `final_obs` the last observation of an episode
+    /// that ended by time-out (for the critic's bootstrap), left untouched otherwise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn step(
+        &mut self,
+        spec: &EnvSpec,
+        joint_action: &[f32],
+        wrench_action: Option<&[f32]>,
+        source: &WrenchSource,
+        w_cur: f32,
+        wrench_penalty: bool,
+        terms: &mut [f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+    ) -> EnvStep {
+        let mut q_ref = std::mem::take(&mut self.q_ref);
+        spec.joint_targets(joint_action, spec.cfg.sim.lambda_joint, &mut q_ref);
+        let wrench = self.wrench_for(spec, source, wrench_action);
+        self.simulate(spec, &q_ref, wrench);
+        self.q_ref = q_ref;
+        if matches!(source, WrenchSource::Policy { .. }) {
+            self.wrench_log.push(wrench.to_array());
+        }
+
+        let kind = spec.cfg.task.kind;
+        let sane = self.rw.is_sane(spec.cfg.sim.max_body_speed);
+        if !sane {
+            terms.iter_mut().for_each(|x| *x = 0.0);
+            let report = self.finish(false, true, true);
+            self.reset(spec);
+            self.observe(spec, obs);
+            return EnvStep {
+                reward: 0.0,
+                terminated: true,
+                truncated: false,
+                report: Some(report),
+            };
+        }
+        let s = state_of(&self.rw, &self.q, &self.qd, spec, self.last_wrench, self.t);
+        task::reward_terms(
+            kind,
+            &s,
+            &self.target,
+            self.theta,
+            &spec.cfg.rewards,
+            w_cur,
+            wrench_penalty,
+            terms,
+        );
+        let reward: f32 = terms.iter().sum();
+        self.ret += reward;
+        let fell = s.p.z < spec.start_p.z - spec.cfg.sim.fall_depth;
+        let timeout = self.t >= spec.episode_steps;
+        let mut out = EnvStep {
+            reward,
+            terminated: fell,
+            truncated: timeout && !fell,
+            report: None,
+        };
+        if fell || timeout {
+            let ok = timeout
+                && !fell
+                && task::success(kind, &spec.cfg.task, &s, &self.target, self.theta);
+            if out.truncated {
+                task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
+            }
+            out.report = Some(self.finish(ok, fell, false));
+            self.reset(spec);
+        }
+        self.observe(spec, obs);
+        out
+    }
+
+    fn finish(&mut self, success: bool, terminated: bool, non_finite: bool) -> EpisodeReport {
+        EpisodeReport {
+            env: self.index,
+            success,
+            length: self.t,
+            stay_in_place: self.target.stay,
+            terminated,
+            non_finite,
+            ret: self.ret,
+            wrench: (success && !self.wrench_log.is_empty())
+                .then(|| std::mem::take(&mut self.wrench_log)),
+        }
+    }
+
+    /// Test hook: poisons the torso velocity to exercise the non-finite path.
+    #[doc(hidden)]
+    pub fn corrupt_state(&mut self) {
+        let h = self.rw.handles.torso;
+        self.rw.world.bodies[h].set_linvel(Vector::new(f32::NAN, 0.0, 0.0), true);
+    }
+}
+
+fn state_of<'a>(
+    rw: &RobotWorld,
+    q: &'a [f32],
+    qd: &'a [f32],
+    spec: &'a EnvSpec,
+    wrench: Wrench,
+    t: u32,
+) -> RobotState<'a> {
+    let torso = rw.torso();
+    let rot = *torso.rotation();
+    RobotState {
+        p: torso.translation(),
+        rot,
+        v_body: rot.inverse() * torso.linvel(),
+        w_body: rot.inverse() * torso.angvel(),
+        q,
+        qd,
+        q_def: &spec.cfg.robot.q_def,
+        n_contact: rw.link_contacts(),
+        wrench,
+        t: t as f32 * spec.cfg.sim.policy_dt(),
+    }
+}
+
+/// Outputs of one batched step (time-major layouts: env i at rows i * dim).
+#[derive(Debug, Clone, Default)]
+pub struct StepBuffers {
+    pub obs: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// N x K weighted reward terms (names: [`VecEnv::term_names`]).
+    pub terms: Vec<f32>,
+    /// Last observation of episodes that timed out this step (valid where `truncated`).
+    pub final_obs: Vec<f32>,
+    pub episodes: Vec<EpisodeReport>,
+    /// Envs reset this step because their state went non-finite or blew up.
+    pub non_finite_resets: u32,
+}
+
+/// N environments stepped as a batch, in parallel over a thread pool of its own.
+pub struct VecEnv {
+    pub spec: Arc<EnvSpec>,
+    envs: Vec<Env>,
+    pool: rayon::ThreadPool,
+    buf: StepBuffers,
+    wrench_actions: bool,
+    source: WrenchSource,
+    iteration: u64,
+    wrench_penalty: bool,
+    total_non_finite: u64,
+}
+
+impl VecEnv {
+    /// `wrench_actions`: whether actions carry the 7 wrench-policy outputs after the joints.
+    pub fn new(
+        cfg: EnvConfig,
+        num_envs: usize,
+        threads: usize,
+        seed: u64,
+        wrench_actions: bool,
+    ) -> Result<Self, SimError> {
+        let spec = Arc::new(EnvSpec::new(cfg)?);
+        Self::from_spec(spec, num_envs, threads, seed, wrench_actions)
+    }
+
+    pub fn from_spec(
+        spec: Arc<EnvSpec>,
+        num_envs: usize,
+        threads: usize,
+        seed: u64,
+        wrench_actions: bool,
+    ) -> Result<Self, SimError> {
+        if num_envs == 0 {
+            return Err(SimError::Invalid {
+                file: "cli".into(),
+                field: "envs".into(),
+                reason: "must be at least 1".into(),
+            });
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| SimError::Robot(format!("thread pool: {e}")))?;
+        let envs: Vec<Env> = pool.install(|| {
+            (0..num_envs)
+                .into_par_iter()
+                .map(|i| Env::new(&spec, i as u32, seed))
+                .collect()
+        });
+        let od = spec.obs_dim();
+        let k = spec.term_names().len();
+        let mut v = Self {
+            buf: StepBuffers {
+                obs: vec![0.0; num_envs * od],
+                rewards: vec![0.0; num_envs],
+                terminated: vec![false; num_envs],
+                truncated: vec![false; num_envs],
+                terms: vec![0.0; num_envs * k],
+                final_obs: vec![0.0; num_envs * od],
+                episodes: Vec::new(),
+                non_finite_resets: 0,
+            },
+            spec,
+            envs,
+            pool,
+            wrench_actions,
+            source: WrenchSource::None,
+            iteration: 0,
+            wrench_penalty: true,
+            total_non_finite: 0,
+        };
+        v.observe_all();
+        Ok(v)
+    }
+
+    fn observe_all(&mut self) {
+        let od = self.spec.obs_dim();
+        let spec = &self.spec;
+        let obs = &mut self.buf.obs;
+        self.pool.install(|| {
+            self.envs
+                .par_iter()
+                .zip(obs.par_chunks_mut(od))
+                .for_each(|(e, o)| e.observe(spec, o))
+        });
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.spec.obs_dim()
+    }
+    pub fn num_joints(&self) -> usize {
+        self.spec.num_joints()
+    }
+    /// Joint actions, plus 7 wrench actions when the batch was built with them.
+    pub fn action_dim(&self) -> usize {
+        self.num_joints()
+            + if self.wrench_actions {
+                WRENCH_ACTION_DIM
+            } else {
+                0
+            }
+    }
+    pub fn term_names(&self) -> &'static [&'static str] {
+        self.spec.term_names()
+    }
+    pub fn observations(&self) -> &[f32] {
+        &self.buf.obs
+    }
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+    pub fn envs_mut(&mut self) -> &mut [Env] {
+        &mut self.envs
+    }
+    pub fn total_non_finite_resets(&self) -> u64 {
+        self.total_non_finite
+    }
+    /// Where the applied wrench comes from (curriculum phase).
+    pub fn set_wrench_source(&mut self, source: WrenchSource) {
+        self.source = source;
+    }
+    pub fn wrench_source(&self) -> &WrenchSource {
+        &self.source
+    }
+    /// Training iteration i of w_cur(i) (Table I).
+    pub fn set_iteration(&mut self, i: u64) {
+        self.iteration = i;
+    }
+    /// The paper's "w/o wrench reward" ablation turns the no-wrench penalty off.
+    pub fn set_wrench_penalty(&mut self, on: bool) {
+        self.wrench_penalty = on;
+    }
+
+    /// Steps every env with `actions` (N x action_dim, row-major).
+    pub fn step(&mut self, actions: &[f32]) -> Result<&StepBuffers, SimError> {
+        let n = self.num_envs();
+        let ad = self.action_dim();
+        if actions.len() != n * ad {
+            return Err(SimError::Invalid {
+                file: "step".into(),
+                field: "actions".into(),
+                reason: format!(
+                    "expected {n} x {ad} = {} values, got {}",
+                    n * ad,
+                    actions.len()
+                ),
+            });
+        }
+        let nj = self.num_joints();
+        let od = self.spec.obs_dim();
+        let k = self.term_names().len();
+        let w_cur = self.spec.cfg.rewards.w_cur(self.iteration);
+        let (spec, source, penalty, wa) = (
+            &self.spec,
+            &self.source,
+            self.wrench_penalty,
+            self.wrench_actions,
+        );
+        let b = &mut self.buf;
+        let results: Vec<EnvStep> = self.pool.install(|| {
+            self.envs
+                .par_iter_mut()
+                .zip(actions.par_chunks(ad))
+                .zip(b.terms.par_chunks_mut(k))
+                .zip(b.obs.par_chunks_mut(od))
+                .zip(b.final_obs.par_chunks_mut(od))
+                .map(|((((e, a), t), o), fo)| {
+                    let (aj, aw) = a.split_at(nj);
+                    e.step(spec, aj, wa.then_some(aw), source, w_cur, penalty, t, o, fo)
+                })
+                .collect()
+        });
+        b.episodes.clear();
+        b.non_finite_resets = 0;
+        for (i, r) in results.into_iter().enumerate() {
+            b.rewards[i] = r.reward;
+            b.terminated[i] = r.terminated;
+            b.truncated[i] = r.truncated;
+            if let Some(rep) = r.report {
+                if rep.non_finite {
+                    b.non_finite_resets += 1;
+                }
+                b.episodes.push(rep);
+            }
+        }
+        self.total_non_finite += b.non_finite_resets as u64;
+        Ok(&self.buf)
+    }
+}

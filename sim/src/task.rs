@@ -1,0 +1,250 @@
+//! Rewards (Tables II and III), success criteria (Sec. IV-B) and observations (Sec. IV-C).
+//!
+//! Everything here is a pure function of a [`RobotState`], so the tests can check each term
+//! against hand-computed values without a physics world.
+
+use rapier3d::math::{Rotation, Vector};
+
+use crate::config::{RewardConfig, TaskConfig, TaskKind};
+use crate::math::{orientation_error, projected_gravity, psi};
+use crate::terrain::Terrain;
+use crate::wrench::Wrench;
+
+/// 17 x 11 points on a 0.1 m grid around the base (legged_gym's layout): 187 heights.
+pub const SCAN_X: usize = 17;
+pub const SCAN_Y: usize = 11;
+pub const SCAN_SPACING: f32 = 0.1;
+pub const SCAN_POINTS: usize = SCAN_X * SCAN_Y;
+
+/// Names of the reward terms, in the order of [`RewardTerms::values`].
+pub const GOAL_TERMS: [&str; 6] = [
+    "target_position",
+    "stand_pose",
+    "stand_dof",
+    "angular_velocity",
+    "collision",
+    "no_wrench",
+];
+pub const DYNAMIC_TERMS: [&str; 7] = [
+    "target_angle",
+    "stand_height",
+    "stand_dof",
+    "angular_velocity",
+    "no_tilt",
+    "collision",
+    "no_wrench",
+];
+
+pub fn term_names(kind: TaskKind) -> &'static [&'static str] {
+    if kind.is_dynamic() {
+        &DYNAMIC_TERMS
+    } else {
+        &GOAL_TERMS
+    }
+}
+
+/// What rewards, success and observations are computed from, after a policy step.
+#[derive(Debug, Clone)]
+pub struct RobotState<'a> {
+    /// Base position and orientation (world).
+    pub p: Vector,
+    pub rot: Rotation,
+    /// Base linear and angular velocity in the body frame.
+    pub v_body: Vector,
+    pub w_body: Vector,
+    pub q: &'a [f32],
+    pub qd: &'a [f32],
+    pub q_def: &'a [f32],
+    /// Non-foot links touching the terrain.
+    pub n_contact: u32,
+    /// Body-frame wrench applied during the step (after alpha / sigma scaling).
+    pub wrench: Wrench,
+    /// Seconds since the episode started.
+    pub t: f32,
+}
+
+/// The episode's target.
+#[derive(Debug, Clone, Copy)]
+pub struct Target {
+    /// p* (goal tasks) or the start position (dynamic tasks).
+    pub p: Vector,
+    /// q*: upright at the start heading.
+    pub rot: Rotation,
+    /// Stay in place (10 % of episodes).
+    pub stay: bool,
+    /// Dynamic tasks: target rotation about the task axis (2 pi, or 0 when staying).
+    pub angle: f32,
+    /// z*: standing height above the terrain at the start.
+    pub z_star: f32,
+}
+
+/// Dynamic-task axis in the body frame: Backflip rotates backwards about y (a positive
+/// angle is nose-up), BarrelRoll about +x.
+pub fn task_axis(kind: TaskKind) -> Vector {
+    match kind {
+        TaskKind::Backflip => Vector::new(0.0, -1.0, 0.0),
+        TaskKind::BarrelRoll => Vector::X,
+        TaskKind::Goal => Vector::ZERO,
+    }
+}
+
+fn e_dof_norm(s: &RobotState) -> f32 {
+    s.q.iter()
+        .zip(s.q_def)
+        .map(|(q, d)| (q - d) * (q - d))
+        .sum::<f32>()
+        .sqrt()
+}
+
+/// Weighted reward terms for one step; `theta` is the accumulated rotation about the task
+/// axis (dynamic tasks), `w_cur` the curriculum weight of Table I.
+pub fn reward_terms(
+    kind: TaskKind,
+    s: &RobotState,
+    target: &Target,
+    theta: f32,
+    w: &RewardConfig,
+    w_cur: f32,
+    wrench_penalty: bool,
+    out: &mut [f32],
+) {
+    let theta_err = orientation_error(s.rot, target.rot).length();
+    let wr = s.wrench;
+    let no_wrench = if wrench_penalty {
+        (wr.force.length_squared() + w.no_wrench_torque_weight * wr.torque.length_squared()) * w_cur
+    } else {
+        0.0
+    };
+    let collision = s.n_contact as f32 * w_cur;
+    let pi = std::f32::consts::PI;
+    match kind {
+        TaskKind::Goal => {
+            let g = &w.goal;
+            let d = (s.p - target.p).length();
+            out[0] = g.target_position * (psi(d, 0.5) - d * d / 25.0);
+            out[1] = g.stand_pose * (theta_err / pi).powi(2) * psi(d, 0.1);
+            out[2] = g.stand_dof * psi(e_dof_norm(s), 1.0) * psi(d, 0.1) * psi(theta_err, pi / 2.0);
+            out[3] = g.angular_velocity * s.w_body.length_squared() * w_cur;
+            out[4] = g.collision * collision;
+            out[5] = g.no_wrench * no_wrench;
+        }
+        TaskKind::Backflip | TaskKind::BarrelRoll => {
+            let g = &w.dynamic;
+            let a = psi(target.angle - theta, pi / 8.0);
+            let z = s.p.z - (target.p.z - target.z_star);
+            let gv = projected_gravity(s.rot);
+            let (w_sq, tilt) = if kind == TaskKind::Backflip {
+                // omega_xz: angular velocity with its y component zeroed; no tilt |g_y|.
+                (
+                    s.w_body.x * s.w_body.x + s.w_body.z * s.w_body.z,
+                    gv.y.abs(),
+                )
+            } else {
+                (
+                    s.w_body.y * s.w_body.y + s.w_body.z * s.w_body.z,
+                    gv.x.abs(),
+                )
+            };
+            out[0] = g.target_angle * a;
+            out[1] = g.stand_height * a * psi(z - target.z_star, 0.1);
+            out[2] = g.stand_dof * psi(e_dof_norm(s), 0.5) * a * psi(theta_err, pi / 8.0);
+            out[3] = g.angular_velocity * w_sq * w_cur;
+            out[4] = g.no_tilt * tilt;
+            out[5] = g.collision * collision;
+            out[6] = g.no_wrench * no_wrench;
+        }
+    }
+}
+
+/// Success at the end of an episode (Sec. IV-B).
+pub fn success(
+    kind: TaskKind,
+    task: &TaskConfig,
+    s: &RobotState,
+    target: &Target,
+    theta: f32,
+) -> bool {
+    match kind {
+        TaskKind::Goal => {
+            let d = (s.p - target.p).length();
+            let e = orientation_error(s.rot, target.rot).length();
+            d < task.success_position_m && e < task.success_orientation_deg.to_radians()
+        }
+        _ => {
+            let z = s.p.z - (target.p.z - target.z_star);
+            (target.angle - theta).abs() < task.success_rotation_deg.to_radians()
+                && (z - target.z_star).abs() < task.success_height_m
+        }
+    }
+}
+
+/// Sizes of o_prop and o_priv.
+pub fn obs_dims(kind: TaskKind, num_joints: usize) -> (usize, usize) {
+    let prop = 3 + 3 + 2 * num_joints + 1;
+    let priv_ = if kind.is_dynamic() {
+        1 + 1 + 3
+    } else {
+        3 + 3 + SCAN_POINTS + 3
+    };
+    (prop, priv_)
+}
+
+/// phi = t^3 / (1 + t^3) with t in seconds (a phase variable that rises over ~2 s).
+pub fn phase_variable(t: f32) -> f32 {
+    let t3 = t * t * t;
+    t3 / (1.0 + t3)
+}
+
+/// Writes [o_prop, o_priv] (Sec. IV-C) into `out`.
+pub fn observe(
+    kind: TaskKind,
+    s: &RobotState,
+    target: &Target,
+    theta: f32,
+    terrain: &Terrain,
+    out: &mut [f32],
+) {
+    let g = projected_gravity(s.rot);
+    let mut i = 0;
+    let mut put = |x: f32| {
+        out[i] = x;
+        i += 1;
+    };
+    for x in [s.w_body.x, s.w_body.y, s.w_body.z, g.x, g.y, g.z] {
+        put(x);
+    }
+    for (q, d) in s.q.iter().zip(s.q_def) {
+        put(q - d);
+    }
+    for qd in s.qd {
+        put(*qd);
+    }
+    put(phase_variable(s.t));
+    if kind.is_dynamic() {
+        // theta observed as the rotation still to go, (theta* - theta): the policy must know
+        // whether this episode flips or stays.
+        put(target.angle - theta);
+        put(s.p.z - (target.p.z - target.z_star) - target.z_star);
+    } else {
+        let dp = s.rot.inverse() * (target.p - s.p);
+        let e = orientation_error(s.rot, target.rot);
+        for x in [dp.x, dp.y, dp.z, e.x, e.y, e.z] {
+            put(x);
+        }
+        let yaw = crate::math::yaw(s.rot);
+        let (sy, cy) = yaw.sin_cos();
+        for ix in 0..SCAN_X {
+            let px = (ix as f32 - (SCAN_X / 2) as f32) * SCAN_SPACING;
+            for iy in 0..SCAN_Y {
+                let py = (iy as f32 - (SCAN_Y / 2) as f32) * SCAN_SPACING;
+                let wx = s.p.x + cy * px - sy * py;
+                let wy = s.p.y + sy * px + cy * py;
+                put(terrain.height(wx, wy) - s.p.z);
+            }
+        }
+    }
+    let v = s.v_body;
+    put(v.x);
+    put(v.y);
+    put(v.z);
+}

@@ -1,0 +1,104 @@
+//! The vectorised environment: same seed same trajectories, thread-count independence,
+//! automatic resets, non-finite states caught, time-outs distinct from terminations.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use warl_sim::{EnvConfig, VecEnv};
+
+fn rollout(threads: usize, seed: u64, steps: usize) -> (Vec<f32>, Vec<f32>) {
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let mut env = VecEnv::new(c, 6, threads, seed, true).unwrap();
+    let ad = env.action_dim();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let n = Normal::new(0.0f32, 1.0).unwrap();
+    let mut rewards = Vec::new();
+    env.set_wrench_source(warl_sim::WrenchSource::Policy { alpha: 1.0 });
+    for _ in 0..steps {
+        let a: Vec<f32> = (0..6 * ad).map(|_| n.sample(&mut rng)).collect();
+        let out = env.step(&a).unwrap();
+        rewards.extend_from_slice(&out.rewards);
+    }
+    (env.observations().to_vec(), rewards)
+}
+
+#[test]
+fn same_seed_same_trajectory_any_thread_count() {
+    let (o1, r1) = rollout(1, 3, 60);
+    let (o2, r2) = rollout(2, 3, 60);
+    let (o3, r3) = rollout(1, 3, 60);
+    assert_eq!(o1, o3, "same seed, same observations");
+    assert_eq!(r1, r3);
+    assert_eq!(o1, o2, "thread count must not change results");
+    assert_eq!(r1, r2);
+}
+
+#[test]
+fn episodes_time_out_and_reset() {
+    let mut c = EnvConfig::load("go2", "reach").unwrap();
+    c.task.episode_s = 0.4; // 20 policy steps
+    let mut env = VecEnv::new(c, 3, 1, 0, false).unwrap();
+    let a = vec![0.0; 3 * env.action_dim()];
+    let mut reports = 0;
+    for k in 1..=40 {
+        let out = env.step(&a).unwrap();
+        if k % 20 == 0 {
+            assert!(out.truncated.iter().all(|t| *t), "time-out at step {k}");
+            assert!(
+                out.terminated.iter().all(|t| !*t),
+                "a time-out is not a termination"
+            );
+            assert_eq!(out.episodes.len(), 3);
+            for e in &out.episodes {
+                assert_eq!(e.length, 20);
+                assert!(!e.terminated);
+            }
+            reports += out.episodes.len();
+        } else {
+            assert!(out.truncated.iter().all(|t| !*t));
+        }
+    }
+    assert_eq!(reports, 6);
+    for e in env.envs() {
+        assert_eq!(e.episode_step(), 0, "reset after the time-out");
+    }
+}
+
+#[test]
+fn non_finite_state_is_caught_and_reset_without_poisoning_the_batch() {
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let mut env = VecEnv::new(c, 4, 2, 0, false).unwrap();
+    let a = vec![0.0; 4 * env.action_dim()];
+    for _ in 0..5 {
+        env.step(&a).unwrap();
+    }
+    env.envs_mut()[2].corrupt_state();
+    let out = env.step(&a).unwrap();
+    assert_eq!(out.non_finite_resets, 1);
+    assert!(out.terminated[2]);
+    assert!(out
+        .episodes
+        .iter()
+        .any(|e| e.env == 2 && e.non_finite && !e.success));
+    assert!(
+        out.obs.iter().all(|x| x.is_finite()),
+        "no NaN leaks into the batch"
+    );
+    assert!(out.rewards.iter().all(|x| x.is_finite()));
+    assert_eq!(env.envs()[2].episode_step(), 0);
+    assert_eq!(env.envs()[1].episode_step(), 6, "other envs untouched");
+    // NaN actions are caught the same way.
+    let mut bad = a.clone();
+    bad[0] = f32::NAN;
+    let out = env.step(&bad).unwrap();
+    assert!(out.obs.iter().all(|x| x.is_finite()));
+    let caught = out.non_finite_resets as u64;
+    assert_eq!(env.total_non_finite_resets(), 1 + caught);
+}
+
+#[test]
+fn wrong_action_length_is_an_error_naming_the_field() {
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let mut env = VecEnv::new(c, 2, 1, 0, false).unwrap();
+    let err = env.step(&[0.0; 5]).unwrap_err().to_string();
+    assert!(err.contains("actions"), "{err}");
+}

@@ -1,0 +1,237 @@
+//! Physics checked against physics: standing under PD, gravity compensation, torque limits.
+
+use warl_sim::{Env, EnvConfig, EnvSpec, JointModel, Wrench};
+
+fn cfg(robot: &str, model: JointModel) -> EnvConfig {
+    let mut c = EnvConfig::load(robot, "reach").unwrap();
+    c.sim.joint_model = model;
+    c
+}
+
+/// Holds q_def under PD for `seconds`, returns (min, max) base height and max joint drift.
+fn stand(robot: &str, model: JointModel, seconds: f32) -> (f32, f32, f32) {
+    let c = cfg(robot, model);
+    let spec = EnvSpec::new(c).unwrap();
+    let mut env = Env::new(&spec, 0, 1);
+    let q_def = spec.cfg.robot.q_def.clone();
+    let steps = (seconds / spec.cfg.sim.policy_dt()) as usize;
+    let (mut lo, mut hi, mut drift) = (f32::MAX, f32::MIN, 0.0f32);
+    for _ in 0..steps {
+        env.simulate(&spec, &q_def, Wrench::ZERO);
+        let z = env.rw.torso().translation().z;
+        lo = lo.min(z);
+        hi = hi.max(z);
+        for (q, d) in env.joint_positions().iter().zip(&q_def) {
+            drift = drift.max((q - d).abs());
+        }
+    }
+    (lo, hi, drift)
+}
+
+#[test]
+fn go2_stands_at_z_star_for_10_s() {
+    let r: Vec<_> = [JointModel::Impulse, JointModel::Multibody]
+        .into_iter()
+        .map(|model| {
+            let (lo, hi, drift) = stand("go2", model, 10.0);
+            eprintln!("go2 {model:?}: z in [{lo:.4}, {hi:.4}], joint offset max {drift:.4} rad");
+            (model, lo, hi)
+        })
+        .collect();
+    for (model, lo, hi) in r {
+        assert!(
+            (lo - 0.30).abs() < 0.03 && (hi - 0.30).abs() < 0.03,
+            "{model:?}: z in [{lo}, {hi}]"
+        );
+    }
+}
+
+#[test]
+fn kleiyn_stands_at_z_star_for_10_s() {
+    let r: Vec<_> = [JointModel::Impulse, JointModel::Multibody]
+        .into_iter()
+        .map(|model| {
+            let (lo, hi, drift) = stand("kleiyn", model, 10.0);
+            eprintln!("kleiyn {model:?}: z in [{lo:.4}, {hi:.4}], joint offset max {drift:.4} rad");
+            (model, lo, hi)
+        })
+        .collect();
+    for (model, lo, hi) in r {
+        assert!(
+            (lo - 0.43).abs() < 0.03 && (hi - 0.43).abs() < 0.03,
+            "{model:?}: z in [{lo}, {hi}]"
+        );
+    }
+}
+
+/// An upward torso force of m g with the joints held at q_def cancels gravity: a robot
+/// released in the air neither falls nor rises.
+#[test]
+fn upward_force_of_mg_cancels_gravity() {
+    for robot in ["go2", "kleiyn"] {
+        let mut c = EnvConfig::load(robot, "reach").unwrap();
+        c.sim.settle_s = 0.0;
+        let spec = EnvSpec::new(c).unwrap();
+        let mut env = Env::new(&spec, 0, 1);
+        // Lift the whole robot 1 m so that no foot touches the floor.
+        for b in spec.handles.bodies.clone() {
+            let rb = &mut env.rw.world.bodies[b];
+            let mut p = *rb.position();
+            p.translation.z += 1.0;
+            rb.set_position(p, true);
+        }
+        let com = |env: &Env| {
+            let (mut m, mut z) = (0.0, 0.0);
+            for b in &spec.handles.bodies {
+                let rb = &env.rw.world.bodies[*b];
+                m += rb.mass();
+                z += rb.mass() * rb.center_of_mass().z;
+            }
+            z / m
+        };
+        let z0 = env.rw.torso().translation().z;
+        let mg = spec.handles.total_mass * 9.81;
+        let q_def = spec.cfg.robot.q_def.clone();
+        let up = Wrench {
+            force: rapier3d::math::Vector::new(0.0, 0.0, mg),
+            torque: rapier3d::math::Vector::ZERO,
+        };
+        let mut com0 = 0.0;
+        for k in 0..75 {
+            // 0.5 s for the unloaded legs to reach q_def, then 1 s measured; the wrench is
+            // given in the body frame, so world +z is rotated into it.
+            if k == 25 {
+                com0 = com(&env);
+            }
+            let rot = *env.rw.torso().rotation();
+            let body = Wrench {
+                force: rot.inverse() * up.force,
+                torque: up.torque,
+            };
+            env.simulate(&spec, &q_def, body);
+        }
+        let dz = com(&env) - com0;
+        let vz = env.rw.torso().linvel().z;
+        eprintln!("{robot}: m = {:.3} kg, centre of mass dz over 1 s = {dz:.5} m, torso vz = {vz:.5}, tilt {:.3} rad, contacts {}", spec.handles.total_mass, env.rw.torso().rotation().angle_between(rapier3d::math::Rotation::IDENTITY), env.rw.link_contacts());
+        // Free fall would drop it g t^2 / 2 = 4.9 m; allow 0.4 % of that (impulse-joint error).
+        assert!(
+            dz.abs() < 0.02,
+            "{robot}: m g upward should hover, moved {dz} m"
+        );
+        // Without the force it falls about g t^2 / 2 = 4.9 m in 1 s (floor at 1 m below stops it).
+        let mut env2 = Env::new(&spec, 0, 1);
+        for b in spec.handles.bodies.clone() {
+            let rb = &mut env2.rw.world.bodies[b];
+            let mut p = *rb.position();
+            p.translation.z += 1.0;
+            rb.set_position(p, true);
+        }
+        for _ in 0..10 {
+            env2.simulate(&spec, &q_def, Wrench::ZERO);
+        }
+        let fall = z0 - env2.rw.torso().translation().z;
+        // 0.2 s of free fall: g t^2 / 2 = 0.196 m.
+        assert!(
+            (fall - 0.196).abs() < 0.02,
+            "{robot}: free fall of {fall} m in 0.2 s"
+        );
+    }
+}
+
+/// Torques never exceed the limits, even for targets far outside the reachable range.
+#[test]
+fn torque_limits_hold() {
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let spec = EnvSpec::new(c).unwrap();
+    let mut env = Env::new(&spec, 0, 1);
+    let lim = spec.cfg.robot.torque_limits.clone();
+    let mut seen_at_limit = false;
+    for k in 0..100 {
+        let a: Vec<f32> = (0..12)
+            .map(|j| if (j + k) % 2 == 0 { 50.0 } else { -50.0 })
+            .collect();
+        let mut q_ref = vec![0.0; 12];
+        spec.joint_targets(&a, 1.0, &mut q_ref);
+        for j in 0..12 {
+            assert!(
+                q_ref[j] >= spec.q_lo[j] - 1e-6 && q_ref[j] <= spec.q_hi[j] + 1e-6,
+                "target outside joint limits"
+            );
+        }
+        env.simulate(&spec, &q_ref, Wrench::ZERO);
+        for (t, l) in env.torques().iter().zip(&lim) {
+            assert!(t.abs() <= l + 1e-4, "torque {t} over limit {l}");
+            seen_at_limit |= (t.abs() - l).abs() < 1e-3;
+        }
+    }
+    assert!(
+        seen_at_limit,
+        "large errors should saturate some joint at its limit"
+    );
+}
+
+/// The body-frame wrench is rotated into the world by the torso orientation.
+#[test]
+fn wrench_frame_rotation() {
+    use rapier3d::math::{Rotation, Vector};
+    let w = Wrench {
+        force: Vector::new(10.0, 0.0, 0.0),
+        torque: Vector::new(0.0, 0.0, 2.0),
+    };
+    let yaw90 = Rotation::from_rotation_z(std::f32::consts::FRAC_PI_2);
+    let ww = w.to_world(yaw90);
+    assert!((ww.force - Vector::new(0.0, 10.0, 0.0)).length() < 1e-5);
+    assert!((ww.torque - Vector::new(0.0, 0.0, 2.0)).length() < 1e-5);
+    let pitch90 = Rotation::from_rotation_y(std::f32::consts::FRAC_PI_2);
+    let wp = w.to_world(pitch90);
+    assert!((wp.force - Vector::new(0.0, 0.0, -10.0)).length() < 1e-5);
+    // In simulation: a robot turned 90 deg in yaw pushed along its own +x moves along world +y.
+    let mut c = EnvConfig::load("go2", "reach").unwrap();
+    c.sim.settle_s = 0.0;
+    let spec = EnvSpec::new(c).unwrap();
+    let mut env = Env::new(&spec, 0, 1);
+    for b in spec.handles.bodies.clone() {
+        let rb = &mut env.rw.world.bodies[b];
+        let p = *rb.position();
+        let mut np = rapier3d::math::Pose::from_rotation(yaw90) * p;
+        np.translation.z += 1.0;
+        rb.set_position(np, true);
+    }
+    let q_def = spec.cfg.robot.q_def.clone();
+    let mg = spec.handles.total_mass * 9.81;
+    let p0 = env.rw.torso().translation();
+    for _ in 0..10 {
+        let rot = *env.rw.torso().rotation();
+        let f = Vector::new(100.0, 0.0, 0.0) + rot.inverse() * Vector::new(0.0, 0.0, mg);
+        env.simulate(
+            &spec,
+            &q_def,
+            Wrench {
+                force: f,
+                torque: Vector::ZERO,
+            },
+        );
+    }
+    let d = env.rw.torso().translation() - p0;
+    assert!(
+        d.y > 0.05 && d.x.abs() < 0.2 * d.y,
+        "moved {d:?}, expected along +y"
+    );
+}
+
+#[test]
+fn policy_wrench_matches_eqs_5_to_8() {
+    use warl_sim::wrench::{exploration_wrench, policy_wrench};
+    // a_scale = 0 -> sigmoid 0.5; lambda_w 0.5; alpha 0.8.
+    let a = [1.0, -4.0, 0.0, 0.5, 3.0, -1.0, 0.0];
+    let w = policy_wrench(&a, 0.5, 1000.0, 100.0, 0.8);
+    let k = 0.5 * 0.8;
+    assert!((w.force.x - 1000.0 * 0.5 * k).abs() < 1e-3);
+    assert!((w.force.y - 1000.0 * -1.0 * k).abs() < 1e-3); // clipped
+    assert!(w.force.z.abs() < 1e-6);
+    assert!((w.torque.x - 100.0 * 0.25 * k).abs() < 1e-4);
+    assert!((w.torque.y - 100.0 * 1.0 * k).abs() < 1e-4);
+    assert!((w.torque.z - 100.0 * -0.5 * k).abs() < 1e-4);
+    let e = exploration_wrench(&[1.0, 3.0, -0.4, 0.0, 0.0, 10.0], 0.5, 500.0, 100.0);
+    assert_eq!(e.to_array(), [250.0, 500.0, -100.0, 0.0, 0.0, 100.0]);
+}
