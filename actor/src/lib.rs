@@ -1,1 +1,421 @@
-//! placeholder
+//! warl-actor: a shard of robots simulated in rapier, acting with the latest policy and
+//! streaming rollouts to the learner over Zenoh.
+//!
+//! One iteration (paper Sec. IV-D: 48 policy steps per robot):
+//! 1. wait for a policy version newer than the last one used (a ring channel of one: only
+//!    the newest weights matter), and for the curriculum state that applies to it;
+//! 2. set the wrench source from the curriculum phase (Algorithm 1): alpha * pi_w in the
+//!    Joint+Wrench phase, sigma * W_saved(t) in the Joint-only adaptation phase, none once
+//!    the curriculum is done or in the baseline;
+//! 3. collect 48 steps with batched candle inference on the normalised observations;
+//! 4. publish one [`RolloutBatch`] (raw observations; the learner owns normalisation) and
+//!    one [`EpisodeBatch`] (episode reports and the wrench sequences of successful
+//!    Joint+Wrench episodes, for the curriculum's saved wrench).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tracing::{info, warn};
+use warl_bus::zenoh::Session;
+use warl_bus::{Qos, ROLE_ACTOR};
+use warl_learner::{ActorCritic, NormalizerState, ObsNormalizer};
+use warl_proto::{
+    keys, CurriculumState, EpisodeBatch, EpisodeReport, Limits, Phase, PolicyUpdate, RolloutBatch,
+    SavedWrench, WrenchSequence,
+};
+use warl_sim::{EnvConfig, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    #[error("sim: {0}")]
+    Sim(#[from] warl_sim::SimError),
+    #[error("bus: {0}")]
+    Bus(#[from] warl_bus::BusError),
+    #[error("proto: {0}")]
+    Proto(#[from] warl_proto::ProtoError),
+    #[error("policy: {0}")]
+    Policy(#[from] warl_learner::LearnerError),
+    #[error("policy version {version}: {reason}")]
+    BadPolicy { version: u64, reason: String },
+}
+
+pub type Result<T> = std::result::Result<T, ActorError>;
+
+/// What an actor needs besides its Zenoh session.
+#[derive(Debug, Clone)]
+pub struct ActorConfig {
+    pub run: String,
+    pub id: String,
+    pub env: EnvConfig,
+    pub envs: usize,
+    pub threads: usize,
+    pub seed: u64,
+    /// Policy steps per iteration (paper: 48).
+    pub steps_per_iteration: usize,
+    /// Whether the action space holds the wrench (false for the joint-only baseline).
+    pub wrench_actions: bool,
+    /// The no-wrench penalty (off in the "w/o wrench reward" ablation).
+    pub wrench_penalty: bool,
+    /// How long to wait for the curriculum state of a new policy version before acting on
+    /// the latest one known.
+    pub curriculum_wait: Duration,
+    /// Stop after this many iterations (None: until shutdown).
+    pub max_iterations: Option<u64>,
+}
+
+/// Totals of one actor run.
+#[derive(Debug, Clone, Default)]
+pub struct ActorReport {
+    pub iterations: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub rejected_messages: u64,
+}
+
+/// The wrench source for a curriculum state (Algorithm 1).
+pub fn wrench_source(
+    state: Option<&CurriculumState>,
+    saved: &Arc<Vec<[f32; 6]>>,
+    wrench_actions: bool,
+) -> WrenchSource {
+    match state {
+        _ if !wrench_actions => WrenchSource::None,
+        // Before the curriculum speaks, Algorithm 1 starts in Joint+Wrench with alpha = 1.
+        None => WrenchSource::Policy { alpha: 1.0 },
+        Some(s) => match s.phase {
+            Phase::JointWrench => WrenchSource::Policy { alpha: s.alpha },
+            Phase::Adaptation => WrenchSource::Replay {
+                scale: s.replay_scale,
+                saved: saved.clone(),
+            },
+            Phase::Done => WrenchSource::None,
+        },
+    }
+}
+
+/// Runs one actor until `shutdown` is set, the session closes, or `max_iterations`.
+pub async fn run_actor(
+    session: Session,
+    cfg: ActorConfig,
+    shutdown: Arc<AtomicBool>,
+) -> Result<ActorReport> {
+    let limits = Limits::default();
+    let _token = warl_bus::declare_alive(&session, &cfg.run, ROLE_ACTOR, &cfg.id).await?;
+    let mut policy_sub = warl_bus::subscribe_with_latest(
+        &session,
+        keys::policy(&cfg.run)?,
+        1,
+        Duration::from_secs(2),
+    )
+    .await?;
+    let mut state_sub = warl_bus::subscribe_with_latest(
+        &session,
+        keys::curriculum_state(&cfg.run)?,
+        4,
+        Duration::from_secs(2),
+    )
+    .await?;
+    let mut wrench_sub = warl_bus::subscribe_with_latest(
+        &session,
+        keys::curriculum_wrench(&cfg.run)?,
+        1,
+        Duration::from_secs(2),
+    )
+    .await?;
+    let rollout_key = keys::rollouts(&cfg.run, &cfg.id)?;
+    let episode_key = keys::episodes(&cfg.run, &cfg.id)?;
+    let rollout_pub = warl_bus::declare_publisher(&session, rollout_key.clone(), Qos::Bulk).await?;
+    let episode_pub = warl_bus::declare_publisher(&session, episode_key.clone(), Qos::Bulk).await?;
+
+    let mut env = tokio::task::block_in_place(|| {
+        VecEnv::new(
+            cfg.env.clone(),
+            cfg.envs,
+            cfg.threads,
+            cfg.seed,
+            cfg.wrench_actions,
+        )
+    })?;
+    env.set_wrench_penalty(cfg.wrench_penalty);
+    let task_name = env.spec.cfg.task.name.clone();
+    info!(actor = %cfg.id, envs = cfg.envs, obs_dim = env.obs_dim(), "actor ready");
+
+    let mut report = ActorReport::default();
+    let mut last_version: Option<u64> = None;
+    let mut state: Option<CurriculumState> = None;
+    let mut saved: Arc<Vec<[f32; 6]>> = Arc::new(Vec::new());
+    let mut saved_version = 0u64;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xA5A5_5A5A);
+
+    while !shutdown.load(Ordering::Relaxed) {
+        if cfg.max_iterations.is_some_and(|m| report.iterations >= m) {
+            break;
+        }
+        // 1. The newest policy (ignore anything not newer than what we used).
+        let update = tokio::select! {
+            s = policy_sub.recv() => match s { Some(s) => s, None => break },
+            _ = tokio::time::sleep(Duration::from_millis(200)) => continue,
+        };
+        let bytes = update.payload().to_bytes();
+        let up = match PolicyUpdate::decode(&bytes, &limits) {
+            Ok(u) => u,
+            Err(e) => {
+                report.rejected_messages += 1;
+                warn!(actor = %cfg.id, error = %e, "rejected policy update");
+                continue;
+            }
+        };
+        if last_version.is_some_and(|v| up.version <= v) {
+            continue;
+        }
+        let version = up.version;
+        let (m, n) = match load_policy(&up, &env) {
+            Ok(x) => x,
+            Err(e) => {
+                report.rejected_messages += 1;
+                warn!(actor = %cfg.id, version, error = %e, "rejected policy update");
+                continue;
+            }
+        };
+        // 2. The curriculum state for this version (published right after the learner's
+        //    stats for the previous one); act on the latest known one after a grace period.
+        let deadline = tokio::time::Instant::now() + cfg.curriculum_wait;
+        loop {
+            while let Some(s) = state_sub.try_recv() {
+                match CurriculumState::from_json(s.payload().to_bytes()) {
+                    Ok(cs) if state.as_ref().is_none_or(|o| cs.iteration >= o.iteration) => {
+                        state = Some(cs)
+                    }
+                    Ok(_) => {}
+                    Err(e) => {
+                        report.rejected_messages += 1;
+                        warn!(actor = %cfg.id, error = %e, "rejected curriculum state");
+                    }
+                }
+            }
+            if state.as_ref().is_some_and(|s| s.iteration >= version)
+                || tokio::time::Instant::now() >= deadline
+            {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        while let Some(s) = wrench_sub.try_recv() {
+            match SavedWrench::decode(&s.payload().to_bytes(), &limits) {
+                Ok(w) if w.version >= saved_version => {
+                    saved_version = w.version;
+                    saved = Arc::new(w.steps);
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    report.rejected_messages += 1;
+                    warn!(actor = %cfg.id, error = %e, "rejected saved wrench");
+                }
+            }
+        }
+        let source = wrench_source(state.as_ref(), &saved, cfg.wrench_actions);
+        env.set_wrench_source(source);
+        env.set_iteration(version);
+
+        // 3. Collect.
+        // Simulation and inference are CPU-bound: keep them off the async workers.
+        let (batch, episodes) = tokio::task::block_in_place(|| {
+            collect(
+                &mut env,
+                &m,
+                &n,
+                cfg.steps_per_iteration,
+                &mut rng,
+                version,
+                &cfg.id,
+                &task_name,
+            )
+        })?;
+        last_version = Some(version);
+
+        // 4. Publish.
+        report.env_steps += (batch.num_steps * batch.num_envs) as u64;
+        report.episodes += episodes.episodes.len() as u64;
+        warl_bus::publish(&rollout_pub, batch.encode()).await?;
+        warl_bus::publish(&episode_pub, episodes.encode()).await?;
+        report.iterations += 1;
+    }
+    info!(actor = %cfg.id, iterations = report.iterations, "actor stopping");
+    Ok(report)
+}
+
+fn load_policy(up: &PolicyUpdate, env: &VecEnv) -> Result<(ActorCritic, ObsNormalizer)> {
+    let m = ActorCritic::from_safetensors_bytes(&up.weights)?;
+    let d = m.dims();
+    let bad = |reason: String| ActorError::BadPolicy {
+        version: up.version,
+        reason,
+    };
+    if d.obs_dim != env.obs_dim() || d.num_joints != env.num_joints() {
+        return Err(bad(format!(
+            "policy expects obs {} / joints {}, this env has {} / {}",
+            d.obs_dim,
+            d.num_joints,
+            env.obs_dim(),
+            env.num_joints()
+        )));
+    }
+    if up.obs_mean.len() != d.obs_dim || up.obs_var.len() != d.obs_dim {
+        return Err(bad(format!(
+            "normaliser has {} entries, obs_dim is {}",
+            up.obs_mean.len(),
+            d.obs_dim
+        )));
+    }
+    let n = ObsNormalizer::from_state(NormalizerState {
+        mean: up.obs_mean.iter().map(|x| *x as f64).collect(),
+        var: up.obs_var.iter().map(|x| *x as f64).collect(),
+        count: up.obs_count as u64,
+        eps: warl_learner::normalizer::DEFAULT_EPS,
+        clip: warl_learner::normalizer::DEFAULT_CLIP,
+        until: None,
+    })?;
+    Ok((m, n))
+}
+
+/// Collects `steps` policy steps from every env of the shard.
+#[allow(clippy::too_many_arguments)]
+pub fn collect(
+    env: &mut VecEnv,
+    model: &ActorCritic,
+    norm: &ObsNormalizer,
+    steps: usize,
+    rng: &mut ChaCha8Rng,
+    version: u64,
+    actor_id: &str,
+    task: &str,
+) -> Result<(RolloutBatch, EpisodeBatch)> {
+    let n = env.num_envs();
+    let od = env.obs_dim();
+    let nj = env.num_joints();
+    let wrench_dim = if env.action_dim() > nj {
+        WRENCH_ACTION_DIM
+    } else {
+        0
+    };
+    let sample_wrench =
+        matches!(env.wrench_source(), WrenchSource::Policy { .. }) && wrench_dim > 0;
+    let ad = env.action_dim();
+    let tn = steps * n;
+    let mut b = RolloutBatch {
+        actor_id: actor_id.to_string(),
+        policy_version: version,
+        num_steps: steps as u32,
+        num_envs: n as u32,
+        obs_dim: od as u32,
+        num_joints: nj as u32,
+        wrench_dim: if sample_wrench { wrench_dim as u32 } else { 0 },
+        wrench_active: sample_wrench,
+        obs: Vec::with_capacity(tn * od),
+        joint_actions: Vec::with_capacity(tn * nj),
+        wrench_actions: Vec::with_capacity(if sample_wrench { tn * wrench_dim } else { 0 }),
+        log_probs: Vec::with_capacity(tn),
+        values: Vec::with_capacity(tn),
+        rewards: Vec::with_capacity(tn),
+        dones: Vec::with_capacity(tn),
+        timeouts: Vec::with_capacity(tn),
+        bootstrap_values: Vec::with_capacity(tn),
+        last_values: Vec::new(),
+        reward_terms: Vec::new(),
+        episodes: Vec::new(),
+        non_finite_resets: 0,
+    };
+    let names = env.term_names();
+    let mut term_sums = vec![0.0f64; names.len()];
+    let mut eb = EpisodeBatch {
+        actor_id: actor_id.to_string(),
+        policy_version: version,
+        episodes: Vec::new(),
+        wrench_sequences: Vec::new(),
+    };
+    let mut actions = vec![0.0f32; n * ad];
+    let mut normed = vec![0.0f32; n * od];
+    for _ in 0..steps {
+        let raw = env.observations();
+        b.obs.extend_from_slice(raw);
+        normed.copy_from_slice(raw);
+        norm.normalize(&mut normed)?;
+        let act = model.act(&normed, n, rng, sample_wrench)?;
+        for i in 0..n {
+            let row = &mut actions[i * ad..(i + 1) * ad];
+            row[..nj].copy_from_slice(&act.joint_actions[i * nj..(i + 1) * nj]);
+            if let Some(w) = &act.wrench_actions {
+                row[nj..].copy_from_slice(&w[i * wrench_dim..(i + 1) * wrench_dim]);
+            } else {
+                row[nj..].iter_mut().for_each(|x| *x = 0.0);
+            }
+        }
+        b.joint_actions.extend_from_slice(&act.joint_actions);
+        if let Some(w) = &act.wrench_actions {
+            b.wrench_actions.extend_from_slice(w);
+        }
+        b.log_probs.extend_from_slice(&act.log_probs);
+        b.values.extend_from_slice(&act.values);
+        let out = env.step(&actions)?;
+        b.rewards.extend_from_slice(&out.rewards);
+        b.dones.extend(out.terminated.iter().map(|d| *d as u8));
+        b.timeouts.extend(out.truncated.iter().map(|d| *d as u8));
+        b.non_finite_resets += out.non_finite_resets;
+        for (k, s) in term_sums.iter_mut().enumerate() {
+            *s += out
+                .terms
+                .iter()
+                .skip(k)
+                .step_by(names.len())
+                .map(|x| *x as f64)
+                .sum::<f64>();
+        }
+        // Time-outs bootstrap from the critic's value of the true final observation.
+        let mut boot = vec![0.0f32; n];
+        let idx: Vec<usize> = (0..n).filter(|i| out.truncated[*i]).collect();
+        if !idx.is_empty() {
+            let mut fo = Vec::with_capacity(idx.len() * od);
+            for &i in &idx {
+                fo.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+            }
+            norm.normalize(&mut fo)?;
+            let v = model.values(&fo, idx.len())?;
+            for (k, &i) in idx.iter().enumerate() {
+                boot[i] = v[k];
+            }
+        }
+        b.bootstrap_values.extend_from_slice(&boot);
+        for e in &out.episodes {
+            let rep = EpisodeReport {
+                env: e.env,
+                task: task.to_string(),
+                success: e.success,
+                length: e.length,
+                stay_in_place: e.stay_in_place,
+                terminated: e.terminated,
+                non_finite: e.non_finite,
+                ret: e.ret,
+            };
+            if let (true, Some(w)) = (e.success, &e.wrench) {
+                eb.wrench_sequences.push(WrenchSequence {
+                    env: e.env,
+                    steps: w.clone(),
+                });
+            }
+            b.episodes.push(rep.clone());
+            eb.episodes.push(rep);
+        }
+    }
+    normed.copy_from_slice(env.observations());
+    norm.normalize(&mut normed)?;
+    b.last_values = model.values(&normed, n)?;
+    b.reward_terms = names
+        .iter()
+        .zip(term_sums)
+        .map(|(k, v)| (k.to_string(), v as f32))
+        .collect();
+    Ok((b, eb))
+}

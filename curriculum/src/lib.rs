@@ -42,6 +42,7 @@ pub mod config;
 pub mod error;
 mod persist;
 pub mod saved_wrench;
+pub mod service;
 pub mod state;
 mod zeta;
 

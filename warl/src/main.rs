@@ -1,6 +1,10 @@
 //! `warl`: one binary for every role of the WARL actor-learner system and its tools.
 
+mod eval;
 mod plot;
+mod report;
+mod roles;
+mod train;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -27,6 +31,22 @@ enum Cmd {
     /// Benchmarks (`warl bench sim`, `warl bench ppo`).
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Train with every role in one process, over Zenoh (router, curriculum, actors, learner).
+    Train(roles::TrainArgs),
+    /// A Zenoh router (the hub that learner, curriculum and actors connect to).
+    Router(roles::RouterArgs),
+    /// The learner role: PPO on the actors' rollouts, checkpoints, metrics.
+    Learner(roles::LearnerArgs),
+    /// The curriculum role: zeta, alpha, phase and the saved wrench (Algorithm 1).
+    Curriculum(roles::CurriculumArgs),
+    /// An actor role: a shard of simulated robots streaming rollouts.
+    Actor(roles::ActorArgs),
+    /// Evaluate a checkpoint's joint policy (no wrench unless --alpha > 0).
+    Eval(eval::EvalArgs),
+    /// PNG learning curves of a run (reward, success, alpha, per-term rewards, steps/s).
+    Plot(report::PlotArgs),
+    /// Print a run's telemetry topics live (curriculum state, learner stats).
+    Watch(report::WatchArgs),
 }
 
 /// Robot and task selection shared by commands: a built-in name or a path to a `.toml`.
@@ -89,6 +109,18 @@ struct ExploreArgs {
 enum BenchCmd {
     /// Whole environment step throughput (control, physics, observations, rewards, resets).
     Sim(BenchSimArgs),
+    /// One PPO minibatch step of the default network on candle (CPU).
+    Ppo(BenchPpoArgs),
+}
+
+#[derive(Args)]
+struct BenchPpoArgs {
+    #[arg(long, default_value_t = 4096)]
+    batch: usize,
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -110,15 +142,44 @@ struct BenchSimArgs {
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn,zenoh_transport=warn".into()),
         )
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    let rt = || {
+        tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .context("tokio runtime")
+    };
     match cli.cmd {
         Cmd::Explore(a) => cmd_explore(a),
         Cmd::Bench(BenchCmd::Sim(a)) => cmd_bench_sim(a),
+        Cmd::Bench(BenchCmd::Ppo(a)) => cmd_bench_ppo(a),
+        Cmd::Train(a) => rt()?.block_on(roles::train(a)),
+        Cmd::Router(a) => rt()?.block_on(roles::router(a)),
+        Cmd::Learner(a) => rt()?.block_on(roles::learner(a)),
+        Cmd::Curriculum(a) => rt()?.block_on(roles::curriculum(a)),
+        Cmd::Actor(a) => rt()?.block_on(roles::actor(a)),
+        Cmd::Eval(a) => eval::run(a),
+        Cmd::Plot(a) => report::plot(a),
+        Cmd::Watch(a) => rt()?.block_on(report::watch(a)),
     }
+}
+
+fn cmd_bench_ppo(a: BenchPpoArgs) -> Result<()> {
+    anyhow::ensure!(a.batch >= 2, "--batch: must be at least 2");
+    anyhow::ensure!(a.threads >= 1, "--threads: must be at least 1");
+    let r = warl_learner::bench_ppo_step(a.batch, a.threads).context("bench ppo")?;
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!("{r:?}");
+    }
+    Ok(())
 }
 
 fn cmd_explore(a: ExploreArgs) -> Result<()> {

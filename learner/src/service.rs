@@ -1,0 +1,535 @@
+//! The learner role: publishes versioned weights, gathers the live actors' rollouts for that
+//! version, runs PPO, checkpoints, and reports stats, all over Zenoh.
+//!
+//! Iterations are synchronous (rsl_rl's shape, distributed): version v is published, the
+//! learner waits for every live actor's batch for v (or `rollout_timeout` once at least one
+//! arrived), drops batches older than `max_policy_lag` versions, trains, and publishes v + 1.
+//! Observations arrive raw; they are normalised with the statistics shipped with v (so the
+//! behaviour log-probs match), and only then are the statistics updated for v + 1.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tracing::{info, warn};
+use warl_bus::zenoh::Session;
+use warl_bus::{Latched, LiveSet, Qos, TypedSubscriber, ROLE_ACTOR, ROLE_LEARNER};
+use warl_proto::{keys, CurriculumState, LearnerStats, Limits, Phase, PolicyUpdate, RolloutBatch};
+
+use crate::{
+    ActorCritic, LearnerError, ModelDims, ObsNormalizer, PolicyConfig, Ppo, PpoConfig,
+    RolloutStorage, WRENCH_DIM,
+};
+
+#[derive(Debug, Clone)]
+pub struct LearnerServiceConfig {
+    pub run: String,
+    pub run_dir: PathBuf,
+    pub dims: ModelDims,
+    pub policy: PolicyConfig,
+    pub ppo: PpoConfig,
+    pub seed: u64,
+    /// Stop once this many iterations are done (counting those of a resumed run).
+    pub max_iterations: u64,
+    pub checkpoint_every: u64,
+    /// After the first batch of a version arrives, wait at most this long for the rest.
+    pub rollout_timeout: Duration,
+    /// Batches more than this many versions old are dropped (and counted).
+    pub max_policy_lag: u64,
+    pub resume: bool,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    pub iteration: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub mean_reward: f32,
+    pub mean_episode_return: f32,
+    pub success_rate: f32,
+    pub alpha: f32,
+    pub phase: String,
+    pub cycle: u32,
+    pub zeta: f32,
+    pub wrench_active: bool,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    pub kl: f32,
+    pub learning_rate: f32,
+    pub grad_norm: f32,
+    pub collect_time_s: f64,
+    pub learn_time_s: f64,
+    pub collect_steps_per_s: f64,
+    pub learn_steps_per_s: f64,
+    pub policy_lag_max: u64,
+    pub dropped_batches: u64,
+    pub rejected_messages: u64,
+    pub non_finite_resets: u64,
+    pub actors: Vec<String>,
+    /// Per-term reward, mean per env step (names from Tables II-III).
+    pub reward_terms: BTreeMap<String, f32>,
+    pub wall_time_s: f64,
+}
+
+/// What a checkpoint's `latest.json` records (the tensors live beside it).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format: u32,
+    /// Iterations completed: the next policy version to publish.
+    pub iteration: u64,
+    pub learning_rate: f32,
+    pub seed: u64,
+    pub dims: ModelDims,
+    pub normalizer: crate::NormalizerState,
+    pub weights_file: String,
+    pub optimizer_file: String,
+    pub wall_time_s: f64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct LearnerReport {
+    pub iterations: u64,
+    pub last: Option<IterationMetrics>,
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
+    LearnerError::InvalidInput(format!("{}: {e}", path.display()))
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| io_err(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+}
+
+/// Writes weights, optimiser state and `latest.json` (atomically, so a crash mid-write
+/// leaves the previous checkpoint intact).
+pub fn save_checkpoint(
+    dir: &Path,
+    ppo: &Ppo,
+    norm: &ObsNormalizer,
+    iteration: u64,
+    seed: u64,
+    wall: f64,
+) -> crate::Result<PathBuf> {
+    let ck = dir.join("checkpoints");
+    std::fs::create_dir_all(&ck).map_err(|e| io_err(&ck, e))?;
+    let weights_file = format!("model_{iteration:06}.safetensors");
+    let optimizer_file = format!("optimizer_{iteration:06}.safetensors");
+    write_atomic(
+        &ck.join(&weights_file),
+        &ppo.model().to_safetensors_bytes()?,
+    )?;
+    write_atomic(&ck.join(&optimizer_file), &ppo.optimizer_state_bytes()?)?;
+    let meta = CheckpointMeta {
+        format: 1,
+        iteration,
+        learning_rate: ppo.learning_rate(),
+        seed,
+        dims: ppo.model().dims(),
+        normalizer: norm.state().clone(),
+        weights_file,
+        optimizer_file,
+        wall_time_s: wall,
+    };
+    let json =
+        serde_json::to_vec_pretty(&meta).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
+    let latest = ck.join("latest.json");
+    write_atomic(&latest, &json)?;
+    Ok(latest)
+}
+
+/// Loads `checkpoints/latest.json` of a run directory.
+pub fn load_checkpoint(
+    dir: &Path,
+    ppo_cfg: PpoConfig,
+) -> crate::Result<(Ppo, ObsNormalizer, CheckpointMeta)> {
+    let ck = dir.join("checkpoints");
+    let latest = ck.join("latest.json");
+    let text = std::fs::read(&latest).map_err(|e| io_err(&latest, e))?;
+    let meta: CheckpointMeta = serde_json::from_slice(&text).map_err(|e| io_err(&latest, e))?;
+    let wpath = ck.join(&meta.weights_file);
+    let weights = std::fs::read(&wpath).map_err(|e| io_err(&wpath, e))?;
+    let model = ActorCritic::from_safetensors_bytes(&weights)?;
+    if model.dims() != meta.dims {
+        return Err(LearnerError::InvalidInput(format!(
+            "{}: dims disagree with latest.json",
+            wpath.display()
+        )));
+    }
+    let mut ppo = Ppo::new(model, ppo_cfg)?;
+    let opath = ck.join(&meta.optimizer_file);
+    let opt = std::fs::read(&opath).map_err(|e| io_err(&opath, e))?;
+    ppo.load_optimizer_state(&opt)?;
+    ppo.set_learning_rate(meta.learning_rate)?;
+    let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
+    Ok((ppo, norm, meta))
+}
+
+fn bus(e: warl_bus::BusError) -> LearnerError {
+    LearnerError::InvalidInput(format!("bus: {e}"))
+}
+
+/// Builds one time-major storage out of several actors' batches (concatenated along envs).
+pub fn storage_from_batches(
+    batches: &[RolloutBatch],
+    model: &ActorCritic,
+    norm: &ObsNormalizer,
+) -> crate::Result<RolloutStorage> {
+    let dims = model.dims();
+    let t = batches[0].num_steps as usize;
+    let wrench_active = batches[0].wrench_active;
+    let n_total: usize = batches.iter().map(|b| b.num_envs as usize).sum();
+    let mut s = RolloutStorage::new(
+        t,
+        n_total,
+        dims,
+        wrench_active && dims.wrench_dim == WRENCH_DIM,
+    );
+    let od = dims.obs_dim;
+    let nj = dims.num_joints;
+    let mut row = 0usize;
+    for step in 0..t {
+        for b in batches {
+            let n = b.num_envs as usize;
+            let src = step * n;
+            let dst = row;
+            let copy = |dst_v: &mut [f32], src_v: &[f32], k: usize| {
+                dst_v[dst * k..(dst + n) * k].copy_from_slice(&src_v[src * k..(src + n) * k]);
+            };
+            copy(&mut s.obs, &b.obs, od);
+            copy(&mut s.joint_actions, &b.joint_actions, nj);
+            if let Some(w) = s.wrench_actions.as_mut() {
+                copy(w, &b.wrench_actions, WRENCH_DIM);
+            }
+            copy(&mut s.log_probs, &b.log_probs, 1);
+            copy(&mut s.values, &b.values, 1);
+            copy(&mut s.rewards, &b.rewards, 1);
+            copy(&mut s.bootstrap_values, &b.bootstrap_values, 1);
+            for i in 0..n {
+                s.dones[dst + i] = b.dones[src + i] != 0;
+                s.timeouts[dst + i] = b.timeouts[src + i] != 0;
+            }
+            row += n;
+        }
+    }
+    let mut off = 0;
+    for b in batches {
+        let n = b.num_envs as usize;
+        s.last_values[off..off + n].copy_from_slice(&b.last_values);
+        off += n;
+    }
+    norm.normalize(&mut s.obs)?;
+    // Behaviour distribution = the model of this version (not yet updated).
+    let (jm, wm) = model.act_deterministic(&s.obs, t * n_total)?;
+    s.joint_mean = jm;
+    s.joint_log_std = model.joint_log_std()?;
+    if s.wrench_active {
+        s.wrench_mean = wm;
+        s.wrench_log_std = model.wrench_log_std()?;
+    }
+    Ok(s)
+}
+
+/// Runs the learner until `max_iterations`, `shutdown`, or the curriculum is done.
+/// `on_iteration` sees every iteration's metrics (the CLI's progress bar).
+pub async fn run_learner(
+    session: Session,
+    cfg: LearnerServiceConfig,
+    shutdown: Arc<AtomicBool>,
+    mut on_iteration: impl FnMut(&IterationMetrics) + Send,
+) -> crate::Result<LearnerReport> {
+    let limits = Limits::default();
+    std::fs::create_dir_all(&cfg.run_dir).map_err(|e| io_err(&cfg.run_dir, e))?;
+    let (mut ppo, mut norm, mut iteration, mut wall0) =
+        if cfg.resume && cfg.run_dir.join("checkpoints/latest.json").exists() {
+            let (p, n, m) = load_checkpoint(&cfg.run_dir, cfg.ppo.clone())?;
+            if m.dims != cfg.dims {
+                return Err(LearnerError::InvalidInput(format!(
+                    "resume: checkpoint dims {:?} differ from this run's {:?}",
+                    m.dims, cfg.dims
+                )));
+            }
+            info!(
+                iteration = m.iteration,
+                lr = m.learning_rate,
+                "resumed from checkpoint"
+            );
+            (p, n, m.iteration, m.wall_time_s)
+        } else {
+            let d = cfg.dims;
+            let model = ActorCritic::new(
+                d.obs_dim,
+                d.num_joints,
+                d.wrench_dim,
+                d.critic_obs_dim,
+                &cfg.policy,
+                cfg.seed,
+            )?;
+            (
+                Ppo::new(model, cfg.ppo.clone())?,
+                ObsNormalizer::new(d.obs_dim),
+                0,
+                0.0,
+            )
+        };
+    let _token = warl_bus::declare_alive(&session, &cfg.run, ROLE_LEARNER, "0")
+        .await
+        .map_err(bus)?;
+    let policy_key =
+        keys::policy(&cfg.run).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
+    let policy_pub = Latched::declare(&session, policy_key, Qos::Bulk)
+        .await
+        .map_err(bus)?;
+    let rollouts = TypedSubscriber::<RolloutBatch>::declare(
+        &session,
+        keys::rollouts_all(&cfg.run).map_err(|e| LearnerError::InvalidInput(e.to_string()))?,
+        256,
+        limits.clone(),
+    )
+    .await
+    .map_err(bus)?;
+    let mut curriculum = warl_bus::subscribe_with_latest(
+        &session,
+        keys::curriculum_state(&cfg.run).map_err(|e| LearnerError::InvalidInput(e.to_string()))?,
+        8,
+        Duration::from_secs(2),
+    )
+    .await
+    .map_err(bus)?;
+    let stats_key =
+        keys::learner_stats(&cfg.run).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
+    let live = LiveSet::declare(&session, &cfg.run).await.map_err(bus)?;
+    let metrics_path = cfg.run_dir.join("metrics.jsonl");
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| io_err(&metrics_path, e))?;
+    let mut cstate: Option<CurriculumState> = None;
+    let mut dropped = 0u64;
+    let mut report = LearnerReport::default();
+    let started = Instant::now();
+    let mut known_actors: Vec<String> = Vec::new();
+
+    while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
+        let version = iteration;
+        let (mean, var) = (norm.state().mean.clone(), norm.state().var.clone());
+        let update = PolicyUpdate {
+            version,
+            weights: ppo.model().to_safetensors_bytes()?,
+            obs_mean: mean.iter().map(|x| *x as f32).collect(),
+            obs_var: var.iter().map(|x| *x as f32).collect(),
+            obs_count: norm.count() as f64,
+        };
+        policy_pub.publish(update.encode()).await.map_err(bus)?;
+
+        // Gather this version's rollouts from the live actors.
+        let t0 = Instant::now();
+        let mut batches: Vec<RolloutBatch> = Vec::new();
+        let mut first_at: Option<Instant> = None;
+        let mut lag_max = 0u64;
+        loop {
+            if shutdown.load(Ordering::Relaxed) {
+                break;
+            }
+            let actors = live.live(ROLE_ACTOR);
+            if actors != known_actors {
+                for a in actors.iter().filter(|a| !known_actors.contains(a)) {
+                    info!(actor = %a, "actor joined");
+                }
+                for a in known_actors.iter().filter(|a| !actors.contains(a)) {
+                    warn!(actor = %a, "actor left");
+                }
+                known_actors = actors.clone();
+            }
+            let have: Vec<&str> = batches.iter().map(|b| b.actor_id.as_str()).collect();
+            let all_in = !actors.is_empty() && actors.iter().all(|a| have.contains(&a.as_str()));
+            if all_in || first_at.is_some_and(|t| t.elapsed() >= cfg.rollout_timeout) {
+                break;
+            }
+            let got = tokio::time::timeout(Duration::from_millis(50), rollouts.recv()).await;
+            let Ok(Some(r)) = got else { continue };
+            let b = r.msg;
+            let lag = version.saturating_sub(b.policy_version);
+            if b.policy_version > version
+                || lag > cfg.max_policy_lag
+                || b.obs_dim as usize != cfg.dims.obs_dim
+                || b.num_joints as usize != cfg.dims.num_joints
+            {
+                dropped += 1;
+                warn!(actor = %b.actor_id, batch_version = b.policy_version, version, "dropped rollout batch");
+                continue;
+            }
+            if batches.iter().any(|x| x.actor_id == b.actor_id) {
+                dropped += 1;
+                continue;
+            }
+            if let Some(f) = batches.first() {
+                if f.num_steps != b.num_steps || f.wrench_active != b.wrench_active {
+                    dropped += 1;
+                    warn!(actor = %b.actor_id, "dropped rollout batch of another shape or phase");
+                    continue;
+                }
+            }
+            lag_max = lag_max.max(lag);
+            first_at.get_or_insert_with(Instant::now);
+            batches.push(b);
+        }
+        if batches.is_empty() {
+            break; // shutdown while waiting
+        }
+        let collect_time = t0.elapsed().as_secs_f64();
+        while let Some(s) = curriculum.try_recv() {
+            if let Ok(cs) = CurriculumState::from_json(s.payload().to_bytes()) {
+                cstate = Some(cs);
+            }
+        }
+
+        // Learn.
+        let t1 = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ version.wrapping_mul(0x9E37_79B9));
+        let (stats, env_steps) = tokio::task::block_in_place(|| -> crate::Result<_> {
+            let storage = storage_from_batches(&batches, ppo.model(), &norm)?;
+            let n = storage.num_steps * storage.num_envs;
+            let stats = ppo.update(&storage, &mut rng)?;
+            for b in &batches {
+                norm.update(&b.obs, (b.num_steps * b.num_envs) as usize)?;
+            }
+            Ok((stats, n as u64))
+        })?;
+        let learn_time = t1.elapsed().as_secs_f64();
+
+        // Metrics.
+        let mut terms: BTreeMap<String, f32> = BTreeMap::new();
+        let (mut rew, mut eps, mut succ, mut ret, mut nonfinite) =
+            (0.0f64, 0u64, 0u64, 0.0f64, 0u64);
+        for b in &batches {
+            rew += b.rewards.iter().map(|x| *x as f64).sum::<f64>();
+            for (k, v) in &b.reward_terms {
+                *terms.entry(k.clone()).or_default() += *v / env_steps as f32;
+            }
+            for e in &b.episodes {
+                eps += 1;
+                succ += e.success as u64;
+                ret += e.ret as f64;
+            }
+            nonfinite += b.non_finite_resets as u64;
+        }
+        let rejected = rollouts.rejected();
+        iteration += 1;
+        let m = IterationMetrics {
+            iteration: version,
+            env_steps,
+            episodes: eps,
+            mean_reward: (rew / env_steps as f64) as f32,
+            mean_episode_return: if eps > 0 {
+                (ret / eps as f64) as f32
+            } else {
+                0.0
+            },
+            success_rate: if eps > 0 {
+                succ as f32 / eps as f32
+            } else {
+                0.0
+            },
+            alpha: cstate
+                .as_ref()
+                .map_or(if cfg.dims.wrench_dim > 0 { 1.0 } else { 0.0 }, |c| c.alpha),
+            phase: cstate
+                .as_ref()
+                .map_or("joint_wrench".into(), |c| phase_str(c.phase).into()),
+            cycle: cstate.as_ref().map_or(0, |c| c.cycle),
+            zeta: cstate.as_ref().map_or(0.0, |c| c.zeta),
+            wrench_active: batches[0].wrench_active,
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            entropy: stats.entropy,
+            kl: stats.kl,
+            learning_rate: stats.learning_rate,
+            grad_norm: stats.grad_norm,
+            collect_time_s: collect_time,
+            learn_time_s: learn_time,
+            collect_steps_per_s: env_steps as f64 / collect_time.max(1e-9),
+            learn_steps_per_s: env_steps as f64 / learn_time.max(1e-9),
+            policy_lag_max: lag_max,
+            dropped_batches: dropped,
+            rejected_messages: rejected,
+            non_finite_resets: nonfinite,
+            actors: batches.iter().map(|b| b.actor_id.clone()).collect(),
+            reward_terms: terms.clone(),
+            wall_time_s: wall0 + started.elapsed().as_secs_f64(),
+        };
+        use std::io::Write;
+        let line =
+            serde_json::to_string(&m).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
+        writeln!(metrics_file, "{line}").map_err(|e| io_err(&metrics_path, e))?;
+        let stats_msg = LearnerStats {
+            run: cfg.run.clone(),
+            iteration: version,
+            policy_version: version,
+            mean_reward: m.mean_reward,
+            success_rate: m.success_rate,
+            alpha: m.alpha,
+            phase: cstate.as_ref().map_or(Phase::JointWrench, |c| c.phase),
+            policy_loss: m.policy_loss,
+            value_loss: m.value_loss,
+            entropy: m.entropy,
+            kl: m.kl,
+            learning_rate: m.learning_rate,
+            collect_steps_per_s: m.collect_steps_per_s,
+            learn_time_s: learn_time,
+            collect_time_s: collect_time,
+            policy_lag_max: lag_max,
+            dropped_batches: dropped,
+            rejected_messages: rejected,
+            live_actors: known_actors.clone(),
+            reward_terms: terms,
+        };
+        match stats_msg.to_json() {
+            Ok(j) => warl_bus::publish_telemetry(&session, &stats_key, j)
+                .await
+                .map_err(bus)?,
+            Err(e) => warn!(error = %e, "stats not published"),
+        }
+        on_iteration(&m);
+        report.iterations += 1;
+        report.last = Some(m);
+        if iteration % cfg.checkpoint_every.max(1) == 0 {
+            save_checkpoint(
+                &cfg.run_dir,
+                &ppo,
+                &norm,
+                iteration,
+                cfg.seed,
+                wall0 + started.elapsed().as_secs_f64(),
+            )?;
+        }
+        if cstate.as_ref().is_some_and(|c| c.phase == Phase::Done) && cfg.dims.wrench_dim > 0 {
+            info!(
+                iteration,
+                "curriculum done: alpha < epsilon, joint-only policy"
+            );
+            break;
+        }
+    }
+    wall0 += started.elapsed().as_secs_f64();
+    save_checkpoint(&cfg.run_dir, &ppo, &norm, iteration, cfg.seed, wall0)?;
+    info!(iteration, "learner stopped; checkpoint written");
+    Ok(report)
+}
+
+fn phase_str(p: Phase) -> &'static str {
+    match p {
+        Phase::JointWrench => "joint_wrench",
+        Phase::Adaptation => "adaptation",
+        Phase::Done => "done",
+    }
+}

@@ -1,0 +1,85 @@
+//! Per-iteration learner telemetry.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::curriculum::Phase;
+use crate::json::{self, finite, in_range, short};
+use crate::keys::validate_id;
+use crate::ProtoError;
+
+/// Published as JSON on `learner_stats(run)` once per learner iteration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearnerStats {
+    pub run: String,
+    pub iteration: u64,
+    pub policy_version: u64,
+    /// Mean episode return over the iteration (0 when no episode finished).
+    pub mean_reward: f32,
+    /// In [0, 1].
+    pub success_rate: f32,
+    /// In [0, 1].
+    pub alpha: f32,
+    pub phase: Phase,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    pub kl: f32,
+    pub learning_rate: f32,
+    pub collect_steps_per_s: f64,
+    pub learn_time_s: f64,
+    pub collect_time_s: f64,
+    /// Largest `learner version - batch policy_version` consumed.
+    pub policy_lag_max: u64,
+    /// Batches discarded (too stale, queue full).
+    pub dropped_batches: u64,
+    /// Messages that failed decode/validation.
+    pub rejected_messages: u64,
+    pub live_actors: Vec<String>,
+    /// Per-term reward means.
+    pub reward_terms: BTreeMap<String, f32>,
+}
+
+impl LearnerStats {
+    /// Checks id, ranges and finiteness.
+    pub fn validate(&self) -> Result<(), ProtoError> {
+        validate_id("run", &self.run)?;
+        in_range("success_rate", self.success_rate as f64, 0.0, 1.0)?;
+        in_range("alpha", self.alpha as f64, 0.0, 1.0)?;
+        for (field, v) in [
+            ("mean_reward", self.mean_reward as f64),
+            ("policy_loss", self.policy_loss as f64),
+            ("value_loss", self.value_loss as f64),
+            ("entropy", self.entropy as f64),
+            ("kl", self.kl as f64),
+            ("learning_rate", self.learning_rate as f64),
+            ("collect_steps_per_s", self.collect_steps_per_s),
+            ("learn_time_s", self.learn_time_s),
+            ("collect_time_s", self.collect_time_s),
+        ] {
+            finite(field, v)?;
+        }
+        for a in &self.live_actors {
+            validate_id("live_actors", a)?;
+        }
+        for (name, v) in &self.reward_terms {
+            short("reward_terms.name", name, 256)?;
+            finite("reward_terms", *v as f64)?;
+        }
+        Ok(())
+    }
+
+    /// Validates, then serialises with the protocol version.
+    pub fn to_json(&self) -> Result<String, ProtoError> {
+        self.validate()?;
+        json::to_json("LearnerStats", self)
+    }
+
+    /// Parses and validates.
+    pub fn from_json(bytes: impl AsRef<[u8]>) -> Result<Self, ProtoError> {
+        let s: Self = json::from_json("LearnerStats", bytes.as_ref())?;
+        s.validate()?;
+        Ok(s)
+    }
+}

@@ -1,0 +1,176 @@
+//! `warl eval`: success rate of a checkpoint's policy, by default the joint policy alone
+//! (alpha 0: no wrench at all, the paper's deployment condition).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use serde::Serialize;
+use warl_learner::service::CheckpointMeta;
+use warl_learner::{ActorCritic, ObsNormalizer};
+use warl_sim::{EnvConfig, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A run directory, its checkpoints/ directory, or a checkpoint's latest.json.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[arg(long, default_value = "reach")]
+    pub task: String,
+    #[arg(long, default_value = "go2")]
+    pub robot: String,
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// Wrench scale alpha of eqs. (6)-(7); 0 evaluates the joint policy alone.
+    #[arg(long, default_value_t = 0.0)]
+    pub alpha: f32,
+    /// Parallel robots.
+    #[arg(long, default_value_t = 50)]
+    pub envs: usize,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long, default_value_t = 12345)]
+    pub seed: u64,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Serialize)]
+struct EvalReport {
+    success_rate: f64,
+    episodes: usize,
+    goal_success_rate: f64,
+    stay_success_rate: f64,
+    goal_episodes: usize,
+    stay_episodes: usize,
+    mean_return: f64,
+    mean_length: f64,
+    terminated_rate: f64,
+    alpha: f32,
+    checkpoint_iteration: u64,
+    task: String,
+    robot: String,
+}
+
+pub fn locate(p: &Path) -> PathBuf {
+    if p.is_file() {
+        p.to_path_buf()
+    } else if p.join("latest.json").exists() {
+        p.join("latest.json")
+    } else {
+        p.join("checkpoints").join("latest.json")
+    }
+}
+
+pub fn load(p: &Path) -> Result<(ActorCritic, ObsNormalizer, CheckpointMeta)> {
+    let latest = locate(p);
+    let meta: CheckpointMeta = serde_json::from_slice(
+        &std::fs::read(&latest)
+            .with_context(|| format!("--checkpoint: reading {}", latest.display()))?,
+    )
+    .with_context(|| {
+        format!(
+            "--checkpoint: {} is not a warl checkpoint",
+            latest.display()
+        )
+    })?;
+    let dir = latest.parent().unwrap_or(Path::new("."));
+    let wpath = dir.join(&meta.weights_file);
+    let model = ActorCritic::from_safetensors_bytes(
+        &std::fs::read(&wpath).with_context(|| format!("reading {}", wpath.display()))?,
+    )
+    .with_context(|| format!("loading {}", wpath.display()))?;
+    let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
+    Ok((model, norm, meta))
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
+    anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
+    anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
+    let (model, norm, meta) = load(&a.checkpoint)?;
+    let cfg = EnvConfig::load(&a.robot, &a.task)?;
+    let has_wrench = model.has_wrench();
+    anyhow::ensure!(
+        a.alpha == 0.0 || has_wrench,
+        "--alpha {}: this checkpoint has no wrench policy",
+        a.alpha
+    );
+    let mut env = VecEnv::new(cfg, a.envs, a.threads, a.seed, has_wrench)?;
+    let d = model.dims();
+    anyhow::ensure!(
+        d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
+        "checkpoint expects obs {} / joints {}, task `{}` on `{}` has {} / {}",
+        d.obs_dim,
+        d.num_joints,
+        a.task,
+        a.robot,
+        env.obs_dim(),
+        env.num_joints()
+    );
+    env.set_wrench_source(if a.alpha > 0.0 {
+        WrenchSource::Policy { alpha: a.alpha }
+    } else {
+        WrenchSource::None
+    });
+    env.set_iteration(meta.iteration);
+    let (n, nj, ad) = (a.envs, env.num_joints(), env.action_dim());
+    let mut reports = Vec::new();
+    let mut obs = vec![0.0f32; n * env.obs_dim()];
+    let mut actions = vec![0.0f32; n * ad];
+    while reports.len() < a.episodes {
+        obs.copy_from_slice(env.observations());
+        norm.normalize(&mut obs)?;
+        let (joint, wrench) = model.act_deterministic(&obs, n)?;
+        for i in 0..n {
+            let row = &mut actions[i * ad..(i + 1) * ad];
+            row[..nj].copy_from_slice(&joint[i * nj..(i + 1) * nj]);
+            if let Some(w) = &wrench {
+                row[nj..].copy_from_slice(&w[i * WRENCH_ACTION_DIM..(i + 1) * WRENCH_ACTION_DIM]);
+            }
+        }
+        let out = env.step(&actions)?;
+        reports.extend(out.episodes.iter().cloned());
+    }
+    reports.truncate(a.episodes);
+    let rate = |f: &dyn Fn(&warl_sim::EpisodeReport) -> bool| {
+        let sel: Vec<_> = reports.iter().filter(|r| f(r)).collect();
+        let s = sel.iter().filter(|r| r.success).count();
+        (
+            if sel.is_empty() {
+                0.0
+            } else {
+                s as f64 / sel.len() as f64
+            },
+            sel.len(),
+        )
+    };
+    let (all, _) = rate(&|_| true);
+    let (goal, ng) = rate(&|r| !r.stay_in_place);
+    let (stay, ns) = rate(&|r| r.stay_in_place);
+    let k = reports.len() as f64;
+    let r = EvalReport {
+        success_rate: all,
+        episodes: reports.len(),
+        goal_success_rate: goal,
+        stay_success_rate: stay,
+        goal_episodes: ng,
+        stay_episodes: ns,
+        mean_return: reports.iter().map(|r| r.ret as f64).sum::<f64>() / k,
+        mean_length: reports.iter().map(|r| r.length as f64).sum::<f64>() / k,
+        terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
+        alpha: a.alpha,
+        checkpoint_iteration: meta.iteration,
+        task: a.task.clone(),
+        robot: a.robot.clone(),
+    };
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "success {:.3} over {} episodes (goal {:.3} of {}, stay {:.3} of {}), mean return {:.2}",
+            r.success_rate, r.episodes, r.goal_success_rate, r.goal_episodes, r.stay_success_rate, r.stay_episodes, r.mean_return
+        );
+    }
+    Ok(())
+}

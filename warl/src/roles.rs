@@ -1,0 +1,281 @@
+//! The role subcommands: `train` (all roles in one process), `router`, `learner`,
+//! `curriculum`, `actor`.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use tracing::{info, warn};
+
+use crate::train::{shutdown_on_signals, BusArgs, RunArgs};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    /// Actor shards (each simulates --envs robots).
+    #[arg(long)]
+    pub actors: Option<usize>,
+    /// Continue the named run from its latest checkpoint (iteration, lr, alpha...).
+    #[arg(long)]
+    pub resume: Option<String>,
+    /// Hide the progress bar (logs only).
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(Args)]
+pub struct RouterArgs {
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Resume from the run directory's latest checkpoint if there is one.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Args)]
+pub struct CurriculumArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Restore the run directory's curriculum.json if there is one.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Args)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    pub run: RunArgs,
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Actor id (unique within the run); default: hostname-pid.
+    #[arg(long)]
+    pub id: Option<String>,
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+fn progress(enabled: bool, total: u64, start: u64) -> ProgressBar {
+    let pb = if enabled {
+        ProgressBar::new(total)
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] it {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_position(start);
+    pb
+}
+
+pub async fn train(a: TrainArgs) -> Result<()> {
+    let mut run_args = a.run.clone();
+    let resume = a.resume.is_some();
+    if let Some(r) = &a.resume {
+        run_args.run = r.clone();
+    }
+    let plan = run_args.plan(a.actors)?;
+    if !resume && plan.run_dir.join("checkpoints/latest.json").exists() {
+        anyhow::bail!(
+            "run `{}` already has checkpoints in {}: use --resume {} to continue it, or another --run name",
+            plan.run,
+            plan.run_dir.display(),
+            plan.run
+        );
+    }
+    plan.write_snapshot(&a.run.robot, &a.run.task)?;
+    let shutdown = shutdown_on_signals();
+    // The embedded default: a router on a free loopback port, every role a client of it.
+    let router = warl_bus::router(&["tcp/127.0.0.1:0".to_string()]).await?;
+    let locs = warl_bus::locators(&router).await;
+    let endpoint = locs.first().cloned().context("router has no locator")?;
+    info!(%endpoint, run = %plan.run, dir = %plan.run_dir.display(), "embedded router up");
+    let bus = warl_bus::BusConfig::client([endpoint]);
+
+    let cur_session = warl_bus::open(&bus).await?;
+    let cur_cfg = plan.curriculum_config(resume);
+    let cur_stop = shutdown.clone();
+    let cur_task = tokio::spawn(async move {
+        warl_curriculum::service::run_curriculum(cur_session, cur_cfg, cur_stop).await
+    });
+
+    let mut actor_tasks = Vec::new();
+    for i in 0..plan.train.run.actors {
+        let s = warl_bus::open(&bus).await?;
+        let cfg = plan.actor_config(&format!("actor-{i}"), i as u64);
+        let stop = shutdown.clone();
+        actor_tasks.push(tokio::spawn(async move {
+            warl_actor::run_actor(s, cfg, stop).await
+        }));
+    }
+    let learner_session = warl_bus::open(&bus).await?;
+    let lcfg = plan.learner_config(resume);
+    let start = if resume {
+        read_iteration(&plan.run_dir)
+    } else {
+        0
+    };
+    let pb = progress(!a.no_progress, lcfg.max_iterations, start);
+    let pb2 = pb.clone();
+    let result =
+        warl_learner::service::run_learner(learner_session, lcfg, shutdown.clone(), move |m| {
+            pb2.set_position(m.iteration + 1);
+            pb2.set_message(format!(
+                "{:.0} steps/s | reward {:.3} | success {:.2} | alpha {:.3} | {}",
+                m.env_steps as f64 / (m.collect_time_s + m.learn_time_s).max(1e-9),
+                m.mean_reward,
+                m.success_rate,
+                m.alpha,
+                m.phase
+            ));
+        })
+        .await;
+    pb.finish();
+    shutdown.store(true, Ordering::Relaxed);
+    for t in actor_tasks {
+        match tokio::time::timeout(Duration::from_secs(30), t).await {
+            Ok(Ok(Ok(r))) => info!(
+                iterations = r.iterations,
+                env_steps = r.env_steps,
+                "actor finished"
+            ),
+            Ok(Ok(Err(e))) => warn!(error = %e, "actor failed"),
+            _ => warn!("actor did not stop in time"),
+        }
+    }
+    match tokio::time::timeout(Duration::from_secs(10), cur_task).await {
+        Ok(Ok(Ok(c))) => info!(
+            alpha = c.alpha(),
+            phase = c.phase().as_str(),
+            "curriculum finished"
+        ),
+        Ok(Ok(Err(e))) => warn!(error = %e, "curriculum failed"),
+        _ => warn!("curriculum did not stop in time"),
+    }
+    let r = result.context("learner")?;
+    if let Some(m) = r.last {
+        println!(
+            "{}",
+            serde_json::json!({
+                "run": plan.run, "dir": plan.run_dir, "iterations": m.iteration + 1,
+                "success_rate": m.success_rate, "mean_reward": m.mean_reward,
+                "alpha": m.alpha, "phase": m.phase, "wall_time_s": m.wall_time_s,
+            })
+        );
+    }
+    Ok(())
+}
+
+fn read_iteration(dir: &std::path::Path) -> u64 {
+    std::fs::read(dir.join("checkpoints/latest.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<warl_learner::service::CheckpointMeta>(&b).ok())
+        .map_or(0, |m| m.iteration)
+}
+
+pub async fn router(a: RouterArgs) -> Result<()> {
+    let mut cfg = a.bus.config()?;
+    cfg.mode = warl_bus::Mode::Router;
+    if cfg.listen.is_empty() && cfg.config_file.is_none() {
+        cfg.listen = vec!["tcp/0.0.0.0:7447".into()];
+    }
+    let s = warl_bus::open(&cfg).await?;
+    info!(locators = ?warl_bus::locators(&s).await, "router up");
+    let stop = shutdown_on_signals();
+    while !stop.load(Ordering::Relaxed) {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let _ = s.close().await;
+    Ok(())
+}
+
+pub async fn learner(a: LearnerArgs) -> Result<()> {
+    let plan = a.run.plan(None)?;
+    if !a.resume && plan.run_dir.join("checkpoints/latest.json").exists() {
+        anyhow::bail!(
+            "run `{}` has checkpoints: pass --resume to continue it",
+            plan.run
+        );
+    }
+    plan.write_snapshot(&a.run.robot, &a.run.task)?;
+    let s = warl_bus::open(&a.bus.config()?).await?;
+    let stop = shutdown_on_signals();
+    let r = warl_learner::service::run_learner(s, plan.learner_config(a.resume), stop, |m| {
+        info!(
+            iteration = m.iteration,
+            reward = m.mean_reward,
+            success = m.success_rate,
+            alpha = m.alpha,
+            phase = %m.phase,
+            actors = ?m.actors,
+            "iteration"
+        );
+    })
+    .await?;
+    info!(iterations = r.iterations, "learner done");
+    Ok(())
+}
+
+pub async fn curriculum(a: CurriculumArgs) -> Result<()> {
+    let plan = a.run.plan(None)?;
+    let s = warl_bus::open(&a.bus.config()?).await?;
+    let stop = shutdown_on_signals();
+    let c =
+        warl_curriculum::service::run_curriculum(s, plan.curriculum_config(a.resume), stop).await?;
+    info!(
+        alpha = c.alpha(),
+        phase = c.phase().as_str(),
+        "curriculum stopped"
+    );
+    Ok(())
+}
+
+pub async fn actor(a: ActorArgs) -> Result<()> {
+    let plan = a.run.plan(None)?;
+    let id = match &a.id {
+        Some(i) => i.clone(),
+        None => {
+            let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "actor".into());
+            let host: String = host
+                .trim()
+                .chars()
+                .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+                .collect();
+            format!(
+                "{}-{}",
+                if host.is_empty() { "actor" } else { &host },
+                std::process::id()
+            )
+        }
+    };
+    warl_proto::keys::validate_id("actor", &id).map_err(|e| anyhow::anyhow!("--id: {e}"))?;
+    let index = std::process::id() as u64;
+    let mut cfg = plan.actor_config(&id, index);
+    if let Some(t) = a.threads {
+        anyhow::ensure!(t > 0, "--threads: must be at least 1");
+        cfg.threads = t;
+    }
+    let s = warl_bus::open(&a.bus.config()?).await?;
+    let stop = shutdown_on_signals();
+    let r = warl_actor::run_actor(s, cfg, stop).await?;
+    info!(
+        iterations = r.iterations,
+        env_steps = r.env_steps,
+        "actor stopped"
+    );
+    Ok(())
+}

@@ -1,0 +1,342 @@
+//! Training configuration and the four roles (router, learner, curriculum, actor), run as
+//! separate processes or all in one (`warl train`), always talking over Zenoh.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use tracing::info;
+use warl_bus::BusConfig;
+use warl_curriculum::{CurriculumConfig, Mode};
+use warl_learner::{ModelDims, PolicyConfig, PpoConfig};
+use warl_sim::EnvConfig;
+
+pub const DEFAULT_TRAIN: &str = include_str!("../../configs/train/default.toml");
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunParams {
+    pub steps_per_iteration: usize,
+    pub max_iterations: u64,
+    pub checkpoint_every: u64,
+    pub seed: u64,
+    pub actors: usize,
+    pub envs_per_actor: usize,
+    pub threads_per_actor: usize,
+    pub rollout_timeout_s: f64,
+    pub max_policy_lag: u64,
+    pub curriculum_wait_s: f64,
+    pub scale_delta_to_batch: bool,
+}
+
+/// `configs/train/*.toml`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub run: RunParams,
+    pub policy: PolicyConfig,
+    pub ppo: PpoConfig,
+    pub curriculum: CurriculumConfig,
+}
+
+impl TrainConfig {
+    pub fn load(path: Option<&Path>) -> Result<Self> {
+        let (text, what) = match path {
+            Some(p) => (
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+                p.display().to_string(),
+            ),
+            None => (
+                DEFAULT_TRAIN.to_string(),
+                "configs/train/default.toml (embedded)".into(),
+            ),
+        };
+        let c: Self =
+            toml::from_str(&text).with_context(|| format!("{what}: invalid training config"))?;
+        c.validate().with_context(|| what.clone())?;
+        Ok(c)
+    }
+    pub fn validate(&self) -> Result<()> {
+        let r = &self.run;
+        if r.steps_per_iteration == 0 || r.steps_per_iteration > 1024 {
+            bail!("run.steps_per_iteration: must be in 1..=1024");
+        }
+        if r.actors == 0 {
+            bail!("run.actors: must be at least 1");
+        }
+        if r.envs_per_actor == 0 || r.envs_per_actor > 65536 {
+            bail!("run.envs_per_actor: must be in 1..=65536");
+        }
+        if r.threads_per_actor == 0 {
+            bail!("run.threads_per_actor: must be at least 1");
+        }
+        if !(r.rollout_timeout_s > 0.0) {
+            bail!("run.rollout_timeout_s: must be positive");
+        }
+        if !(r.curriculum_wait_s >= 0.0) {
+            bail!("run.curriculum_wait_s: must be >= 0");
+        }
+        if r.checkpoint_every == 0 {
+            bail!("run.checkpoint_every: must be at least 1");
+        }
+        self.policy.validate().context("policy")?;
+        self.ppo.validate().context("ppo")?;
+        self.curriculum.validate().context("curriculum")?;
+        Ok(())
+    }
+}
+
+/// Zenoh connection flags shared by every role.
+#[derive(clap::Args, Clone, Debug)]
+pub struct BusArgs {
+    /// Endpoints to connect to, e.g. tcp/router:7447 (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 config file (TLS, authentication, access control...).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh mode: client (default when --connect is given), peer, or router.
+    #[arg(long)]
+    pub mode: Option<String>,
+}
+
+impl BusArgs {
+    pub fn config(&self) -> Result<BusConfig> {
+        let mode = match &self.mode {
+            Some(m) => m
+                .parse()
+                .map_err(|e: String| anyhow::anyhow!("--mode: {e}"))?,
+            None if !self.connect.is_empty() => warl_bus::Mode::Client,
+            None => warl_bus::Mode::Peer,
+        };
+        Ok(BusConfig {
+            mode,
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+            multicast_scouting: false,
+        })
+    }
+}
+
+/// Run selection shared by learner, curriculum and actors.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RunArgs {
+    /// Run name: the Zenoh key prefix warl/<run>/ and the directory runs/<run>.
+    #[arg(long, default_value = "default")]
+    pub run: String,
+    /// Where run directories live.
+    #[arg(long, default_value = "runs")]
+    pub runs_dir: PathBuf,
+    /// Task: hurdle-jump, ledge-jump, gap-leap, island-traverse, backflip, barrel-roll,
+    /// reach (flat goal 1 m ahead), or a task TOML.
+    #[arg(long, default_value = "reach")]
+    pub task: String,
+    /// Robot: go2, kleiyn, or a robot TOML.
+    #[arg(long, default_value = "go2")]
+    pub robot: String,
+    /// Training config TOML (default: configs/train/default.toml, embedded).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// warl (default), no-switch, no-wrench-reward, or baseline (paper Sec. V-B).
+    #[arg(long)]
+    pub mode: Option<String>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    /// Envs per actor.
+    #[arg(long)]
+    pub envs: Option<usize>,
+}
+
+/// Everything the roles derive from the files and flags.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub run: String,
+    pub run_dir: PathBuf,
+    pub train: TrainConfig,
+    pub env: EnvConfig,
+    pub mode: Mode,
+    pub dims: ModelDims,
+}
+
+pub fn parse_mode(s: &str) -> Result<Mode> {
+    serde_json::from_value(serde_json::Value::String(s.to_string())).map_err(|_| {
+        anyhow::anyhow!("--mode `{s}`: expected warl, no-switch, no-wrench-reward or baseline")
+    })
+}
+
+impl RunArgs {
+    pub fn plan(&self, actors_override: Option<usize>) -> Result<Plan> {
+        warl_proto::keys::validate_id("run", &self.run)
+            .map_err(|e| anyhow::anyhow!("--run: {e}"))?;
+        let mut train = TrainConfig::load(self.config.as_deref())?;
+        if let Some(m) = &self.mode {
+            train.curriculum.mode = parse_mode(m)?;
+        }
+        if let Some(s) = self.seed {
+            train.run.seed = s;
+        }
+        if let Some(i) = self.iterations {
+            train.run.max_iterations = i;
+        }
+        if let Some(e) = self.envs {
+            if e == 0 {
+                bail!("--envs: must be at least 1");
+            }
+            train.run.envs_per_actor = e;
+        }
+        if let Some(a) = actors_override {
+            if a == 0 {
+                bail!("--actors: must be at least 1");
+            }
+            train.run.actors = a;
+        }
+        let env = EnvConfig::load(&self.robot, &self.task)?;
+        let nj = env.robot.num_joints();
+        let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
+        let mode = train.curriculum.mode;
+        let wrench_dim = if mode == Mode::Baseline {
+            0
+        } else {
+            warl_learner::WRENCH_DIM
+        };
+        let dims = ModelDims {
+            obs_dim: p + q,
+            num_joints: nj,
+            wrench_dim,
+            critic_obs_dim: p + q,
+        };
+        if train.run.scale_delta_to_batch {
+            let episode_steps = (env.task.episode_s / env.sim.policy_dt()).round() as u64;
+            let robots = (train.run.actors * train.run.envs_per_actor) as u64;
+            let e = warl_curriculum::episodes_per_iteration(
+                robots,
+                train.run.steps_per_iteration as u64,
+                episode_steps,
+            );
+            let scaled = train
+                .curriculum
+                .delta_zeta_unit
+                .scale_delta(
+                    train.curriculum.delta,
+                    warl_curriculum::PAPER_EPISODES_PER_ITERATION,
+                    e,
+                )
+                .map_err(|e| anyhow::anyhow!("curriculum.delta: {e}"))?;
+            info!(
+                paper_delta = train.curriculum.delta,
+                delta = scaled,
+                episodes_per_iteration = e,
+                "delta scaled to this batch"
+            );
+            train.curriculum.delta = scaled;
+        }
+        train.validate()?;
+        Ok(Plan {
+            run: self.run.clone(),
+            run_dir: self.runs_dir.join(&self.run),
+            train,
+            env,
+            mode,
+            dims,
+        })
+    }
+}
+
+impl Plan {
+    pub fn learner_config(&self, resume: bool) -> warl_learner::service::LearnerServiceConfig {
+        warl_learner::service::LearnerServiceConfig {
+            run: self.run.clone(),
+            run_dir: self.run_dir.clone(),
+            dims: self.dims,
+            policy: self.train.policy.clone(),
+            ppo: self.train.ppo.clone(),
+            seed: self.train.run.seed,
+            max_iterations: self.train.run.max_iterations,
+            checkpoint_every: self.train.run.checkpoint_every,
+            rollout_timeout: Duration::from_secs_f64(self.train.run.rollout_timeout_s),
+            max_policy_lag: self.train.run.max_policy_lag,
+            resume,
+        }
+    }
+    pub fn curriculum_config(
+        &self,
+        resume: bool,
+    ) -> warl_curriculum::service::CurriculumServiceConfig {
+        warl_curriculum::service::CurriculumServiceConfig {
+            run: self.run.clone(),
+            run_dir: self.run_dir.clone(),
+            config: self.train.curriculum.clone(),
+            resume,
+        }
+    }
+    pub fn actor_config(&self, id: &str, index: u64) -> warl_actor::ActorConfig {
+        warl_actor::ActorConfig {
+            run: self.run.clone(),
+            id: id.to_string(),
+            env: self.env.clone(),
+            envs: self.train.run.envs_per_actor,
+            threads: self.train.run.threads_per_actor,
+            seed: self
+                .train
+                .run
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(index),
+            steps_per_iteration: self.train.run.steps_per_iteration,
+            wrench_actions: self.mode != Mode::Baseline,
+            wrench_penalty: warl_curriculum::wrench_penalty_enabled(self.mode),
+            curriculum_wait: Duration::from_secs_f64(self.train.run.curriculum_wait_s),
+            max_iterations: None,
+        }
+    }
+    /// Config snapshot written into the run directory.
+    pub fn write_snapshot(&self, robot: &str, task: &str) -> Result<()> {
+        std::fs::create_dir_all(&self.run_dir)
+            .with_context(|| format!("creating {}", self.run_dir.display()))?;
+        let mut t = toml::to_string_pretty(&self.train)?;
+        t = format!(
+            "# warl run `{}`: robot `{robot}`, task `{task}`\n{t}",
+            self.run
+        );
+        let p = self.run_dir.join("config.toml");
+        std::fs::write(&p, t).with_context(|| format!("writing {}", p.display()))?;
+        let meta = serde_json::json!({"robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims});
+        std::fs::write(
+            self.run_dir.join("run.json"),
+            serde_json::to_vec_pretty(&meta)?,
+        )?;
+        Ok(())
+    }
+}
+
+/// Sets the flag on SIGINT or SIGTERM.
+pub fn shutdown_on_signals() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    tokio::spawn(async move {
+        #[cfg(unix)]
+        {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("SIGTERM handler");
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        }
+        #[cfg(not(unix))]
+        let _ = tokio::signal::ctrl_c().await;
+        info!("shutdown requested");
+        f.store(true, Ordering::Relaxed);
+    });
+    flag
+}
