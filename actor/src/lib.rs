@@ -127,6 +127,9 @@ pub async fn run_actor(
     .await?;
     let rollout_key = keys::rollouts(&cfg.run, &cfg.id)?;
     let episode_key = keys::episodes(&cfg.run, &cfg.id)?;
+    // A learner that restarts (resume) republishes the version whose rollouts it lost:
+    // forget the last version used whenever the learner leaves.
+    let live = warl_bus::LiveSet::declare(&session, &cfg.run).await?;
     let rollout_pub = warl_bus::declare_publisher(&session, rollout_key.clone(), Qos::Bulk).await?;
     let episode_pub = warl_bus::declare_publisher(&session, episode_key.clone(), Qos::Bulk).await?;
 
@@ -140,6 +143,7 @@ pub async fn run_actor(
         )
     })?;
     env.set_wrench_penalty(cfg.wrench_penalty);
+    env.stagger_episodes();
     let task_name = env.spec.cfg.task.name.clone();
     info!(actor = %cfg.id, envs = cfg.envs, obs_dim = env.obs_dim(), "actor ready");
 
@@ -149,15 +153,19 @@ pub async fn run_actor(
     let mut saved: Arc<Vec<[f32; 6]>> = Arc::new(Vec::new());
     let mut saved_version = 0u64;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xA5A5_5A5A);
+    let mut learner_was_gone = false;
 
     while !shutdown.load(Ordering::Relaxed) {
         if cfg.max_iterations.is_some_and(|m| report.iterations >= m) {
             break;
         }
+        if live.live(warl_bus::ROLE_LEARNER).is_empty() {
+            learner_was_gone = true;
+        }
         // 1. The newest policy (ignore anything not newer than what we used).
         let update = tokio::select! {
             s = policy_sub.recv() => match s { Some(s) => s, None => break },
-            _ = tokio::time::sleep(Duration::from_millis(200)) => continue,
+            _ = tokio::time::sleep(Duration::from_millis(50)) => continue,
         };
         let bytes = update.payload().to_bytes();
         let up = match PolicyUpdate::decode(&bytes, &limits) {
@@ -168,6 +176,12 @@ pub async fn run_actor(
                 continue;
             }
         };
+        if learner_was_gone && !live.live(warl_bus::ROLE_LEARNER).is_empty() {
+            learner_was_gone = false;
+            if last_version.take().is_some() {
+                info!(actor = %cfg.id, "learner restarted: acting on the version it publishes");
+            }
+        }
         if last_version.is_some_and(|v| up.version <= v) {
             continue;
         }

@@ -1,1 +1,39 @@
-//! placeholder
+//! # warl-learner: the PPO learner of WARL (Wrench-Augmented RL)
+//!
+//! Library only (no networking). Read in this order:
+//!
+//! | module | what |
+//! |---|---|
+//! | [`config`] | [`PolicyConfig`], [`PpoConfig`] (rsl_rl names and defaults) |
+//! | [`model`] | [`ActorCritic`]: joint policy pi_j, optional wrench policy pi_w, critic |
+//! | [`distributions`] | diagonal Gaussian log-prob / entropy / KL (tensor and `f32`) |
+//! | [`gae`] | [`compute_gae`] with termination vs time-out bootstrap |
+//! | [`normalizer`] | [`ObsNormalizer`], rsl_rl's `EmpiricalNormalization` |
+//! | [`ppo`] | [`Ppo::update`] on a [`RolloutStorage`], adaptive KL schedule, frozen pi_w |
+//! | [`adam`] | [`Adam`] with saveable state |
+//! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
+//! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, AVX-512 matmul: a fast step |
+
+pub mod adam;
+pub mod bench;
+pub mod config;
+pub mod distributions;
+pub mod error;
+pub mod gae;
+mod kernels;
+mod mlp;
+pub mod model;
+pub mod normalizer;
+pub mod ppo;
+pub mod service;
+mod sgemm;
+mod st;
+
+pub use adam::Adam;
+pub use bench::{bench_ppo_step, bench_ppo_step_with, BenchConfig, BenchReport};
+pub use config::{PolicyConfig, PpoConfig, Schedule};
+pub use error::{LearnerError, Result};
+pub use gae::{compute_gae, GaeInputs, GaeOutput};
+pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
+pub use normalizer::{NormalizerState, ObsNormalizer};
+pub use ppo::{adaptive_learning_rate, GradPath, Ppo, RolloutStorage, UpdateStats};

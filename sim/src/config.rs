@@ -172,6 +172,11 @@ pub struct RewardConfig {
     pub w_cur_decay: f32,
     /// kappa-like torque weight inside the no-wrench penalty (|f|^2 + 100 |tau|^2).
     pub no_wrench_torque_weight: f32,
+    /// Multiply every weighted term by the policy step (legged_gym's convention, which the
+    /// paper's Isaac Gym code follows): weights are then rates per second and returns stay
+    /// O(1), so the critic's loss does not swamp the actor's gradient under the shared
+    /// grad-norm clip.
+    pub scale_by_policy_dt: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]

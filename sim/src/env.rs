@@ -163,6 +163,9 @@ pub struct Env {
     q_ref: Vec<f32>,
     tau: Vec<f32>,
     last_wrench: Wrench,
+    /// The first episode after a staggered start is shorter than the others: it is not
+    /// reported (its outcome says nothing about the policy).
+    warmup: bool,
 }
 
 /// Result of one env's policy step.
@@ -171,6 +174,8 @@ pub struct EnvStep {
     pub terminated: bool,
     pub truncated: bool,
     pub report: Option<EpisodeReport>,
+    /// The state went non-finite (or blew up) and the env was reset.
+    pub non_finite: bool,
 }
 
 impl Env {
@@ -200,7 +205,15 @@ impl Env {
             q_ref: q_def,
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
+            warmup: false,
         }
+    }
+
+    /// Starts the episode clock at a random step so that a batch of envs does not time out
+    /// in lock-step (legged_gym's `init_at_random_ep_len`); that first episode is unreported.
+    pub fn stagger(&mut self, spec: &EnvSpec) {
+        self.t = self.rng.random_range(0..spec.episode_steps);
+        self.warmup = self.t > 0;
     }
 
     pub fn target(&self) -> &Target {
@@ -325,7 +338,8 @@ impl Env {
                 reward: 0.0,
                 terminated: true,
                 truncated: false,
-                report: Some(report),
+                report,
+                non_finite: true,
             };
         }
         let s = state_of(&self.rw, &self.q, &self.qd, spec, self.last_wrench, self.t);
@@ -339,6 +353,10 @@ impl Env {
             wrench_penalty,
             terms,
         );
+        if spec.cfg.rewards.scale_by_policy_dt {
+            let dt = spec.cfg.sim.policy_dt();
+            terms.iter_mut().for_each(|x| *x *= dt);
+        }
         let reward: f32 = terms.iter().sum();
         self.ret += reward;
         let fell = s.p.z < spec.start_p.z - spec.cfg.sim.fall_depth;
@@ -348,6 +366,7 @@ impl Env {
             terminated: fell,
             truncated: timeout && !fell,
             report: None,
+            non_finite: false,
         };
         if fell || timeout {
             let ok = timeout
@@ -356,15 +375,24 @@ impl Env {
             if out.truncated {
                 task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
             }
-            out.report = Some(self.finish(ok, fell, false));
+            out.report = self.finish(ok, fell, false);
             self.reset(spec);
         }
         self.observe(spec, obs);
         out
     }
 
-    fn finish(&mut self, success: bool, terminated: bool, non_finite: bool) -> EpisodeReport {
-        EpisodeReport {
+    fn finish(
+        &mut self,
+        success: bool,
+        terminated: bool,
+        non_finite: bool,
+    ) -> Option<EpisodeReport> {
+        if std::mem::take(&mut self.warmup) {
+            self.wrench_log.clear();
+            return None;
+        }
+        Some(EpisodeReport {
             env: self.index,
             success,
             length: self.t,
@@ -374,7 +402,7 @@ impl Env {
             ret: self.ret,
             wrench: (success && !self.wrench_log.is_empty())
                 .then(|| std::mem::take(&mut self.wrench_log)),
-        }
+        })
     }
 
     /// Test hook: poisons the torso velocity to exercise the non-finite path.
@@ -546,6 +574,15 @@ impl VecEnv {
     pub fn total_non_finite_resets(&self) -> u64 {
         self.total_non_finite
     }
+    /// Desynchronises the episode clocks (see [`Env::stagger`]); call once after creation.
+    pub fn stagger_episodes(&mut self) {
+        let spec = &self.spec;
+        for e in &mut self.envs {
+            e.stagger(spec);
+        }
+        self.observe_all();
+    }
+
     /// Where the applied wrench comes from (curriculum phase).
     pub fn set_wrench_source(&mut self, source: WrenchSource) {
         self.source = source;
@@ -607,10 +644,8 @@ impl VecEnv {
             b.rewards[i] = r.reward;
             b.terminated[i] = r.terminated;
             b.truncated[i] = r.truncated;
+            b.non_finite_resets += r.non_finite as u32;
             if let Some(rep) = r.report {
-                if rep.non_finite {
-                    b.non_finite_resets += 1;
-                }
                 b.episodes.push(rep);
             }
         }

@@ -64,6 +64,39 @@ fn episodes_time_out_and_reset() {
 }
 
 #[test]
+fn staggered_starts_spread_time_outs_and_skip_the_partial_first_episode() {
+    let mut c = EnvConfig::load("go2", "reach").unwrap();
+    c.task.episode_s = 0.4; // 20 policy steps
+    let mut env = VecEnv::new(c, 16, 1, 0, false).unwrap();
+    env.stagger_episodes();
+    let starts: Vec<u32> = env.envs().iter().map(|e| e.episode_step()).collect();
+    assert!(
+        starts
+            .iter()
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+            > 4,
+        "{starts:?}"
+    );
+    let a = vec![0.0; 16 * env.action_dim()];
+    let mut reported = 0;
+    let mut timeouts = 0;
+    for _ in 0..20 {
+        let out = env.step(&a).unwrap();
+        timeouts += out.truncated.iter().filter(|t| **t).count();
+        reported += out.episodes.len();
+    }
+    // Every env timed out once within 20 steps, but none of those partial episodes counts,
+    // except for envs that started at step 0 (a full episode).
+    assert_eq!(timeouts, 16);
+    assert_eq!(reported, starts.iter().filter(|s| **s == 0).count());
+    for _ in 0..20 {
+        reported += env.step(&a).unwrap().episodes.len();
+    }
+    assert!(reported >= 16, "full episodes are reported after the first");
+}
+
+#[test]
 fn non_finite_state_is_caught_and_reset_without_poisoning_the_batch() {
     let c = EnvConfig::load("go2", "reach").unwrap();
     let mut env = VecEnv::new(c, 4, 2, 0, false).unwrap();

@@ -282,3 +282,14 @@ fn cmd_bench_sim(a: BenchSimArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    /// clap's consistency checks (unique argument ids and flags across flattened groups);
+    /// they run in builds with debug assertions, where a clash panics every invocation.
+    #[test]
+    fn cli_definition_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
+    }
+}

@@ -263,7 +263,10 @@ pub async fn actor(a: ActorArgs) -> Result<()> {
         }
     };
     warl_proto::keys::validate_id("actor", &id).map_err(|e| anyhow::anyhow!("--id: {e}"))?;
-    let index = std::process::id() as u64;
+    // Seed from the id, not the pid: every container's process is pid 1.
+    let index = id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    });
     let mut cfg = plan.actor_config(&id, index);
     if let Some(t) = a.threads {
         anyhow::ensure!(t > 0, "--threads: must be at least 1");

@@ -102,16 +102,17 @@ pub struct BusArgs {
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
     /// Zenoh mode: client (default when --connect is given), peer, or router.
-    #[arg(long)]
-    pub mode: Option<String>,
+    /// (Not `--mode`: the roles also take the run's `--mode`, the curriculum mode.)
+    #[arg(long = "zenoh-mode")]
+    pub zenoh_mode: Option<String>,
 }
 
 impl BusArgs {
     pub fn config(&self) -> Result<BusConfig> {
-        let mode = match &self.mode {
+        let mode = match &self.zenoh_mode {
             Some(m) => m
                 .parse()
-                .map_err(|e: String| anyhow::anyhow!("--mode: {e}"))?,
+                .map_err(|e: String| anyhow::anyhow!("--zenoh-mode: {e}"))?,
             None if !self.connect.is_empty() => warl_bus::Mode::Client,
             None => warl_bus::Mode::Peer,
         };

@@ -1,0 +1,543 @@
+//! The WARL actor-critic: a joint policy pi_j, an optional wrench policy pi_w and a critic,
+//! three separate ELU MLPs (rsl_rl's `ActorCritic`, with a second actor head).
+//!
+//! * pi_j: obs -> `num_joints` action means; learned state-independent log-std `pi_j.log_std`.
+//! * pi_w: obs -> 7 means (force 3, torque 3, scale 1; the environment applies
+//!   `sigmoid(scale)` and the clip); own log-std `pi_w.log_std`. Present iff `wrench_dim == 7`;
+//!   the joint-only baseline has `wrench_dim == 0`.
+//! * critic: critic_obs -> 1.
+//!
+//! Parameters are candle [`Var`]s registered in a [`VarMap`] under the names
+//! `pi_j.{i}.weight|bias`, `pi_j.log_std`, `pi_w.*`, `critic.*`. Inference uses the fast
+//! no-graph path of [`crate::mlp`]; sampling uses a caller-supplied seeded `rand` RNG
+//! (candle's CPU RNG cannot be seeded).
+
+use std::collections::{BTreeMap, HashMap};
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::config::PolicyConfig;
+use crate::distributions::log_prob_f32;
+use crate::error::{check_len, shape_err, LearnerError, Result};
+use crate::mlp::{with_slice, Mlp};
+use crate::st::{self, Array};
+
+/// Size of the wrench action: force (3), torque (3), scale (1).
+pub const WRENCH_DIM: usize = 7;
+
+const FORMAT: &str = "warl-actor-critic-v1";
+
+/// Input / output sizes of an [`ActorCritic`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelDims {
+    pub obs_dim: usize,
+    pub num_joints: usize,
+    /// 0 (joint-only baseline) or [`WRENCH_DIM`].
+    pub wrench_dim: usize,
+    pub critic_obs_dim: usize,
+}
+
+/// Result of [`ActorCritic::act`]; row-major `[n, dim]` buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActOutput {
+    pub joint_actions: Vec<f32>,
+    /// `Some` iff the wrench was sampled (`sample_wrench` and the model has pi_w).
+    pub wrench_actions: Option<Vec<f32>>,
+    /// log pi(a|s): joint dims, plus wrench dims when the wrench was sampled.
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    pub joint_mean: Vec<f32>,
+    pub wrench_mean: Option<Vec<f32>>,
+}
+
+/// Joint policy, optional wrench policy and critic.
+pub struct ActorCritic {
+    dims: ModelDims,
+    config: PolicyConfig,
+    device: Device,
+    varmap: VarMap,
+    pub(crate) pi_j: Mlp,
+    pub(crate) pi_w: Option<Mlp>,
+    pub(crate) critic: Mlp,
+    pub(crate) joint_log_std: Var,
+    pub(crate) wrench_log_std: Option<Var>,
+}
+
+impl std::fmt::Debug for ActorCritic {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ActorCritic")
+            .field("dims", &self.dims)
+            .field("config", &self.config)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ActorCritic {
+    /// Build a freshly initialised network; the same `seed` gives the same weights.
+    pub fn new(
+        obs_dim: usize,
+        num_joints: usize,
+        wrench_dim: usize,
+        critic_obs_dim: usize,
+        config: &PolicyConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        config.validate()?;
+        let dims = ModelDims {
+            obs_dim,
+            num_joints,
+            wrench_dim,
+            critic_obs_dim,
+        };
+        if obs_dim == 0 || num_joints == 0 || critic_obs_dim == 0 {
+            return Err(LearnerError::InvalidInput(format!(
+                "obs_dim, num_joints and critic_obs_dim must be > 0, got {dims:?}"
+            )));
+        }
+        if wrench_dim != 0 && wrench_dim != WRENCH_DIM {
+            return Err(LearnerError::InvalidInput(format!(
+                "wrench_dim must be 0 (joint-only) or {WRENCH_DIM}, got {wrench_dim}"
+            )));
+        }
+        let device = Device::Cpu;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let pi_j = Mlp::new(obs_dim, &config.actor_hidden, num_joints, &mut rng, &device)?;
+        let pi_w = if wrench_dim == WRENCH_DIM {
+            Some(Mlp::new(
+                obs_dim,
+                &config.actor_hidden,
+                WRENCH_DIM,
+                &mut rng,
+                &device,
+            )?)
+        } else {
+            None
+        };
+        let critic = Mlp::new(critic_obs_dim, &config.critic_hidden, 1, &mut rng, &device)?;
+        let log_std0 = config.init_noise_std.ln();
+        let joint_log_std = Var::from_vec(vec![log_std0; num_joints], num_joints, &device)?;
+        let wrench_log_std = match pi_w {
+            Some(_) => Some(Var::from_vec(
+                vec![log_std0; WRENCH_DIM],
+                WRENCH_DIM,
+                &device,
+            )?),
+            None => None,
+        };
+        let model = Self {
+            dims,
+            config: config.clone(),
+            device,
+            varmap: VarMap::new(),
+            pi_j,
+            pi_w,
+            critic,
+            joint_log_std,
+            wrench_log_std,
+        };
+        {
+            let mut data = model
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| LearnerError::InvalidInput("VarMap lock poisoned".into()))?;
+            for (name, var) in model.named_vars() {
+                data.insert(name, var);
+            }
+        }
+        Ok(model)
+    }
+
+    pub fn dims(&self) -> ModelDims {
+        self.dims
+    }
+
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn has_wrench(&self) -> bool {
+        self.pi_w.is_some()
+    }
+
+    /// The candle `VarMap` holding every parameter (same `Var`s as the model uses).
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// Every parameter, in a stable order (pi_j, pi_w, critic).
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let mut v: Vec<(String, Var)> = self
+            .pi_j
+            .named_vars()
+            .into_iter()
+            .map(|(n, var)| (format!("pi_j.{n}"), var))
+            .collect();
+        v.push(("pi_j.log_std".into(), self.joint_log_std.clone()));
+        if let (Some(w), Some(ls)) = (&self.pi_w, &self.wrench_log_std) {
+            v.extend(
+                w.named_vars()
+                    .into_iter()
+                    .map(|(n, var)| (format!("pi_w.{n}"), var)),
+            );
+            v.push(("pi_w.log_std".into(), ls.clone()));
+        }
+        v.extend(
+            self.critic
+                .named_vars()
+                .into_iter()
+                .map(|(n, var)| (format!("critic.{n}"), var)),
+        );
+        v
+    }
+
+    /// Current joint log-std `[num_joints]`.
+    pub fn joint_log_std(&self) -> Result<Vec<f32>> {
+        Ok(self.joint_log_std.as_tensor().to_vec1()?)
+    }
+
+    /// Current wrench log-std `[7]`, if the model has pi_w.
+    pub fn wrench_log_std(&self) -> Result<Option<Vec<f32>>> {
+        match &self.wrench_log_std {
+            Some(v) => Ok(Some(v.as_tensor().to_vec1()?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Row-major `[n, dim]` input as a tensor, after checking its length and finiteness.
+    fn input(&self, what: &str, x: &[f32], n: usize, dim: usize) -> Result<Tensor> {
+        if n == 0 {
+            return Err(LearnerError::InvalidInput(format!(
+                "{what}: batch is empty"
+            )));
+        }
+        check_len(what, x.len(), n * dim)?;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(LearnerError::InvalidInput(format!(
+                "{what}: non-finite value at row {}, column {}",
+                i / dim,
+                i % dim
+            )));
+        }
+        Ok(Tensor::from_slice(x, (n, dim), &self.device)?)
+    }
+
+    /// Sample actions for `n` rows of `obs`; the critic sees `obs` too
+    /// (requires `critic_obs_dim == obs_dim`; otherwise use [`Self::act_with_critic_obs`]).
+    /// `sample_wrench = false` (joint-only adaptation phase, wrench replayed from saved
+    /// sequences) skips pi_w and the log-prob covers the joint dims only.
+    pub fn act<R: Rng + ?Sized>(
+        &self,
+        obs: &[f32],
+        n: usize,
+        rng: &mut R,
+        sample_wrench: bool,
+    ) -> Result<ActOutput> {
+        if self.dims.critic_obs_dim != self.dims.obs_dim {
+            return Err(shape_err(
+                "act: critic_obs_dim (use act_with_critic_obs)",
+                self.dims.obs_dim,
+                self.dims.critic_obs_dim,
+            ));
+        }
+        self.act_with_critic_obs(obs, obs, n, rng, sample_wrench)
+    }
+
+    /// [`Self::act`] with separate (privileged) critic observations.
+    pub fn act_with_critic_obs<R: Rng + ?Sized>(
+        &self,
+        obs: &[f32],
+        critic_obs: &[f32],
+        n: usize,
+        rng: &mut R,
+        sample_wrench: bool,
+    ) -> Result<ActOutput> {
+        let x = self.input("obs", obs, n, self.dims.obs_dim)?;
+        let values = self.values(critic_obs, n)?;
+        let joint_mean = tensor_vec(&self.pi_j.forward(&x)?)?;
+        let joint_ls = self.joint_log_std()?;
+        let (joint_actions, mut log_probs) = sample_rows(&joint_mean, &joint_ls, n, rng);
+        let (mut wrench_actions, mut wrench_mean) = (None, None);
+        if let (true, Some(pi_w), Some(ls)) = (sample_wrench, &self.pi_w, &self.wrench_log_std) {
+            let mean = tensor_vec(&pi_w.forward(&x)?)?;
+            let ls: Vec<f32> = ls.as_tensor().to_vec1()?;
+            let (a, lp) = sample_rows(&mean, &ls, n, rng);
+            log_probs.iter_mut().zip(lp).for_each(|(l, w)| *l += w);
+            wrench_actions = Some(a);
+            wrench_mean = Some(mean);
+        }
+        Ok(ActOutput {
+            joint_actions,
+            wrench_actions,
+            log_probs,
+            values,
+            joint_mean,
+            wrench_mean,
+        })
+    }
+
+    /// Deterministic actions (the means): `(joint [n, J], wrench [n, 7] if pi_w exists)`.
+    pub fn act_deterministic(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
+        let x = self.input("obs", obs, n, self.dims.obs_dim)?;
+        let joint = tensor_vec(&self.pi_j.forward(&x)?)?;
+        let wrench = match &self.pi_w {
+            Some(w) => Some(tensor_vec(&w.forward(&x)?)?),
+            None => None,
+        };
+        Ok((joint, wrench))
+    }
+
+    /// Critic values `[n]`.
+    pub fn values(&self, critic_obs: &[f32], n: usize) -> Result<Vec<f32>> {
+        let x = self.input("critic_obs", critic_obs, n, self.dims.critic_obs_dim)?;
+        tensor_vec(&self.critic.forward(&x)?)
+    }
+
+    /// Weights as safetensors bytes, with dims and policy config in the metadata.
+    pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
+        let mut arrays = BTreeMap::new();
+        for (name, var) in self.named_vars() {
+            let t = var.as_tensor();
+            arrays.insert(
+                name,
+                Array {
+                    shape: t.dims().to_vec(),
+                    data: t.flatten_all()?.to_vec1()?,
+                },
+            );
+        }
+        let mut meta = HashMap::new();
+        meta.insert("format".into(), FORMAT.into());
+        meta.insert("dims".into(), serde_json::to_string(&self.dims)?);
+        meta.insert("policy".into(), serde_json::to_string(&self.config)?);
+        st::encode(&arrays, meta)
+    }
+
+    /// Load weights saved by [`Self::to_safetensors_bytes`] into this model. Every name and
+    /// shape is checked before anything is written, so a failed load leaves the model as it was.
+    pub fn load_safetensors_bytes(&mut self, bytes: &[u8]) -> Result<()> {
+        let (arrays, _) = st::decode(bytes)?;
+        let want: BTreeMap<String, Vec<usize>> = self
+            .named_vars()
+            .into_iter()
+            .map(|(n, v)| (n, v.dims().to_vec()))
+            .collect();
+        st::check_layout("actor-critic weights", &want, &arrays)?;
+        if let Some((name, _)) = arrays
+            .iter()
+            .find(|(_, a)| a.data.iter().any(|v| !v.is_finite()))
+        {
+            return Err(LearnerError::Checkpoint(format!(
+                "tensor `{name}` holds non-finite values"
+            )));
+        }
+        for (name, var) in self.named_vars() {
+            let a = &arrays[&name];
+            var.set(&Tensor::from_slice(
+                &a.data,
+                a.shape.as_slice(),
+                &self.device,
+            )?)?;
+        }
+        Ok(())
+    }
+
+    /// Build a model from bytes of [`Self::to_safetensors_bytes`] (dims and config from the
+    /// metadata), e.g. in an actor process.
+    pub fn from_safetensors_bytes(bytes: &[u8]) -> Result<Self> {
+        let (_, meta) = st::decode(bytes)?;
+        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+            return Err(LearnerError::Checkpoint(format!(
+                "metadata `format` is {:?}, expected {FORMAT:?}",
+                meta.get("format")
+            )));
+        }
+        let field = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{k}`")))
+        };
+        let dims: ModelDims = serde_json::from_str(field("dims")?)?;
+        let config: PolicyConfig = serde_json::from_str(field("policy")?)?;
+        let mut m = Self::new(
+            dims.obs_dim,
+            dims.num_joints,
+            dims.wrench_dim,
+            dims.critic_obs_dim,
+            &config,
+            0,
+        )?;
+        m.load_safetensors_bytes(bytes)?;
+        Ok(m)
+    }
+}
+
+impl ActorCritic {
+    /// Every parameter as `(name, flat values)`, in [`Self::named_vars`] order.
+    pub fn flat_weights(&self) -> Result<Vec<(String, Vec<f32>)>> {
+        self.named_vars()
+            .into_iter()
+            .map(|(n, v)| Ok((n, v.as_tensor().flatten_all()?.to_vec1()?)))
+            .collect()
+    }
+}
+
+/// Contiguous `f32` tensor data as a `Vec`.
+pub(crate) fn tensor_vec(t: &Tensor) -> Result<Vec<f32>> {
+    with_slice(t, |s| s.to_vec())
+}
+
+/// `a = mu + sigma * eps`, eps ~ N(0, 1), and log pi(a) per row.
+fn sample_rows<R: Rng + ?Sized>(
+    mean: &[f32],
+    log_std: &[f32],
+    n: usize,
+    rng: &mut R,
+) -> (Vec<f32>, Vec<f32>) {
+    let k = log_std.len();
+    let std: Vec<f32> = log_std.iter().map(|s| s.exp()).collect();
+    let mut actions = Vec::with_capacity(n * k);
+    let mut log_probs = Vec::with_capacity(n);
+    for row in mean.chunks_exact(k) {
+        let start = actions.len();
+        for (&m, &s) in row.iter().zip(&std) {
+            let eps: f32 = rng.sample(StandardNormal);
+            actions.push(m + s * eps);
+        }
+        log_probs.push(log_prob_f32(&actions[start..], row, log_std));
+    }
+    (actions, log_probs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(wrench: usize) -> ActorCritic {
+        let cfg = PolicyConfig {
+            actor_hidden: vec![16, 8],
+            critic_hidden: vec![12],
+            init_noise_std: 0.5,
+        };
+        ActorCritic::new(5, 3, wrench, 5, &cfg, 7).unwrap()
+    }
+
+    #[test]
+    fn act_shapes_and_log_prob() {
+        let m = small(7);
+        let obs: Vec<f32> = (0..20).map(|i| i as f32 * 0.1).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let out = m.act(&obs, 4, &mut rng, true).unwrap();
+        assert_eq!(out.joint_actions.len(), 12);
+        assert_eq!(out.wrench_actions.as_ref().unwrap().len(), 28);
+        assert_eq!(out.values.len(), 4);
+        let jl = m.joint_log_std().unwrap();
+        let wl = m.wrench_log_std().unwrap().unwrap();
+        let wa = out.wrench_actions.as_ref().unwrap();
+        let wm = out.wrench_mean.as_ref().unwrap();
+        for r in 0..4 {
+            let want = log_prob_f32(
+                &out.joint_actions[3 * r..3 * r + 3],
+                &out.joint_mean[3 * r..3 * r + 3],
+                &jl,
+            ) + log_prob_f32(&wa[7 * r..7 * r + 7], &wm[7 * r..7 * r + 7], &wl);
+            assert!((out.log_probs[r] - want).abs() < 1e-5);
+        }
+        let joint_only = m.act(&obs, 4, &mut rng, false).unwrap();
+        assert!(joint_only.wrench_actions.is_none());
+        // Means agree with the autograd reference forward.
+        let x = Tensor::from_slice(&obs, (4, 5), m.device()).unwrap();
+        let reference = m.pi_j.forward_autograd(&x).unwrap().flatten_all().unwrap();
+        let reference: Vec<f32> = reference.to_vec1().unwrap();
+        for (a, b) in reference.iter().zip(&out.joint_mean) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        // Same seed, same samples.
+        let mut r1 = ChaCha8Rng::seed_from_u64(9);
+        let mut r2 = ChaCha8Rng::seed_from_u64(9);
+        assert_eq!(
+            m.act(&obs, 4, &mut r1, true).unwrap(),
+            m.act(&obs, 4, &mut r2, true).unwrap()
+        );
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let m = small(0);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        assert!(m.act(&[0.0; 9], 2, &mut rng, true).is_err());
+        assert!(m.act(&[], 0, &mut rng, true).is_err());
+        let mut obs = vec![0.0; 10];
+        obs[7] = f32::NAN;
+        let e = m.act(&obs, 2, &mut rng, true).unwrap_err().to_string();
+        assert!(e.contains("row 1"), "{e}");
+        assert!(ActorCritic::new(5, 3, 6, 5, &PolicyConfig::default(), 0).is_err());
+        assert!(!m.has_wrench());
+        assert!(m
+            .act(&[0.0; 10], 2, &mut rng, true)
+            .unwrap()
+            .wrench_actions
+            .is_none());
+    }
+
+    #[test]
+    fn safetensors_round_trip_and_rejections() {
+        let a = small(7);
+        let bytes = a.to_safetensors_bytes().unwrap();
+        let mut b = small(7);
+        // different seed -> different weights
+        b.pi_j.layers[0]
+            .weight
+            .set(
+                &b.pi_j.layers[0]
+                    .weight
+                    .as_tensor()
+                    .affine(2.0, 1.0)
+                    .unwrap(),
+            )
+            .unwrap();
+        b.load_safetensors_bytes(&bytes).unwrap();
+        assert!(a.flat_weights().unwrap() == b.flat_weights().unwrap());
+        let c = ActorCritic::from_safetensors_bytes(&bytes).unwrap();
+        let obs = [0.3f32; 5];
+        assert_eq!(
+            a.act_deterministic(&obs, 1).unwrap(),
+            c.act_deterministic(&obs, 1).unwrap()
+        );
+        assert_eq!(c.varmap().all_vars().len(), a.named_vars().len());
+
+        // Wrong shapes: a model with other hidden widths.
+        let cfg = PolicyConfig {
+            actor_hidden: vec![16, 9],
+            critic_hidden: vec![12],
+            init_noise_std: 0.5,
+        };
+        let other = ActorCritic::new(5, 3, 7, 5, &cfg, 7).unwrap();
+        let before = b.flat_weights().unwrap();
+        let e = b
+            .load_safetensors_bytes(&other.to_safetensors_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pi_j.1.weight") && e.contains("shape"), "{e}");
+        assert!(
+            b.flat_weights().unwrap() == before,
+            "failed load changed weights"
+        );
+        // Missing wrench head.
+        let e = b
+            .load_safetensors_bytes(&small(0).to_safetensors_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing `pi_w.0.weight`"), "{e}");
+        assert!(b.load_safetensors_bytes(b"garbage").is_err());
+    }
+}

@@ -1,0 +1,258 @@
+//! Single-threaded AVX-512 SGEMM for the MLP step.
+//!
+//! Why: a PPO minibatch step is ~90 % matrix products, and candle 0.11's CPU matmul (the
+//! `gemm` crate) only uses its AVX2/FMA kernels unless `gemm`'s `x86-v4` feature is turned
+//! on, which this crate cannot do from its own manifest. On AVX-512 CPUs this BLIS-style
+//! kernel (12 x 32 register tile, packed panels, K blocked for L1) roughly doubles the
+//! peak. It is used only when the CPU has AVX-512F and candle runs single-threaded
+//! (`RAYON_NUM_THREADS=1`); otherwise [`matmul`] is candle's (multi-threaded) matmul.
+//! The result is checked against candle in the tests.
+
+use candle_core::{Storage, Tensor};
+
+use crate::error::{LearnerError, Result};
+
+const MR: usize = 12;
+const NR: usize = 32;
+const KC: usize = 192;
+const MC: usize = 16 * MR;
+
+/// `a @ b` for 2-D f32 CPU tensors of any strides.
+pub(crate) fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    if !use_avx512() {
+        return Ok(a.matmul(b)?);
+    }
+    matmul_avx512(a, b)
+}
+
+/// The AVX-512 path regardless of the thread setting (the caller checked the CPU).
+fn matmul_avx512(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let (m, k) = a.dims2()?;
+    let (k2, n) = b.dims2()?;
+    if k != k2 || m * n * k < 16 * 16 * 16 || a.dtype() != candle_core::DType::F32 {
+        return Ok(a.matmul(b)?);
+    }
+    let (sa, la) = a.storage_and_layout();
+    let (sb, lb) = b.storage_and_layout();
+    let (Storage::Cpu(ca), Storage::Cpu(cb)) = (&*sa, &*sb) else {
+        return Ok(a.matmul(b)?);
+    };
+    let (da, db) = (ca.as_slice::<f32>()?, cb.as_slice::<f32>()?);
+    let va = View::new(da, la.start_offset(), m, k, la.stride())?;
+    let vb = View::new(db, lb.start_offset(), k, n, lb.stride())?;
+    let mut c = vec![0.0f32; m * n];
+    // SAFETY: `use_avx512` checked the CPU; views are bounds-checked in `View::new`.
+    unsafe { sgemm_avx512(&va, &vb, &mut c, m, n, k) };
+    drop((sa, sb));
+    Ok(Tensor::from_vec(c, (m, n), a.device())?)
+}
+
+fn use_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f") && candle_core::utils::get_num_threads() == 1
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// A strided matrix view: element (i, j) at `off + i * rs + j * cs`.
+struct View<'a> {
+    data: &'a [f32],
+    off: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> View<'a> {
+    fn new(
+        data: &'a [f32],
+        off: usize,
+        rows: usize,
+        cols: usize,
+        stride: &[usize],
+    ) -> Result<Self> {
+        let (rs, cs) = (stride[0], stride[1]);
+        let last = off + (rows - 1) * rs + (cols - 1) * cs;
+        if last >= data.len() {
+            return Err(LearnerError::InvalidInput(
+                "matmul view out of bounds".into(),
+            ));
+        }
+        Ok(Self { data, off, rs, cs })
+    }
+
+    #[inline(always)]
+    fn at(&self, i: usize, j: usize) -> f32 {
+        self.data[self.off + i * self.rs + j * self.cs]
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: &mut [f32], m: usize, n: usize, k: usize) {
+    let nb = n.div_ceil(NR);
+    let mut bpack = vec![0.0f32; nb * KC * NR];
+    let mut apack = vec![0.0f32; MC.div_ceil(MR) * KC * MR];
+    let mut pc = 0;
+    while pc < k {
+        let kc = KC.min(k - pc);
+        // Pack B[pc..pc+kc, :] into column panels of NR (zero padded).
+        for q in 0..nb {
+            let panel = &mut bpack[q * kc * NR..(q + 1) * kc * NR];
+            let j0 = q * NR;
+            let w = NR.min(n - j0);
+            for kk in 0..kc {
+                let dst = &mut panel[kk * NR..kk * NR + NR];
+                if b.cs == 1 {
+                    let s = b.off + (pc + kk) * b.rs + j0;
+                    dst[..w].copy_from_slice(&b.data[s..s + w]);
+                } else {
+                    for (jj, d) in dst[..w].iter_mut().enumerate() {
+                        *d = b.at(pc + kk, j0 + jj);
+                    }
+                }
+                dst[w..].iter_mut().for_each(|d| *d = 0.0);
+            }
+        }
+        let mut ic = 0;
+        while ic < m {
+            let mc = MC.min(m - ic);
+            let na = mc.div_ceil(MR);
+            // Pack A[ic..ic+mc, pc..pc+kc] into row panels of MR (zero padded).
+            for p in 0..na {
+                let panel = &mut apack[p * kc * MR..(p + 1) * kc * MR];
+                let i0 = ic + p * MR;
+                let h = MR.min(m - i0);
+                for kk in 0..kc {
+                    let dst = &mut panel[kk * MR..kk * MR + MR];
+                    for (ii, d) in dst[..h].iter_mut().enumerate() {
+                        *d = a.at(i0 + ii, pc + kk);
+                    }
+                    dst[h..].iter_mut().for_each(|d| *d = 0.0);
+                }
+            }
+            for q in 0..nb {
+                let j0 = q * NR;
+                let w = NR.min(n - j0);
+                let bp = bpack[q * kc * NR..].as_ptr();
+                for p in 0..na {
+                    let i0 = ic + p * MR;
+                    let h = MR.min(m - i0);
+                    let ap = apack[p * kc * MR..].as_ptr();
+                    kernel(kc, ap, bp, c, n, i0, j0, h, w, pc > 0);
+                }
+            }
+            ic += mc;
+        }
+        pc += kc;
+    }
+}
+
+/// C[i0.., j0..] (+)= Apanel (MR x kc) * Bpanel (kc x NR); only `h x w` is written.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn kernel(
+    kc: usize,
+    ap: *const f32,
+    bp: *const f32,
+    c: &mut [f32],
+    ldc: usize,
+    i0: usize,
+    j0: usize,
+    h: usize,
+    w: usize,
+    accumulate: bool,
+) {
+    use std::arch::x86_64::*;
+    let mut acc = [_mm512_setzero_ps(); 2 * MR];
+    for kk in 0..kc {
+        let b0 = _mm512_loadu_ps(bp.add(kk * NR));
+        let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
+        let arow = ap.add(kk * MR);
+        for r in 0..MR {
+            let av = _mm512_set1_ps(*arow.add(r));
+            acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
+            acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
+        }
+    }
+    let m0: __mmask16 = if w >= 16 {
+        0xffff
+    } else {
+        ((1u32 << w) - 1) as u16
+    };
+    let m1: __mmask16 = if w >= 32 {
+        0xffff
+    } else if w > 16 {
+        ((1u32 << (w - 16)) - 1) as u16
+    } else {
+        0
+    };
+    for r in 0..h {
+        let row = c.as_mut_ptr().add((i0 + r) * ldc + j0);
+        let (mut v0, mut v1) = (acc[2 * r], acc[2 * r + 1]);
+        if accumulate {
+            v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, row));
+            v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, row.add(16)));
+        }
+        _mm512_mask_storeu_ps(row, m0, v0);
+        _mm512_mask_storeu_ps(row.add(16), m1, v1);
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn sgemm_avx512(_: &View<'_>, _: &View<'_>, _: &mut [f32], _: usize, _: usize, _: usize) {
+    unreachable!("use_avx512 is false off x86-64")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    #[test]
+    fn matches_candle_for_odd_shapes_and_transposes() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("no AVX-512 here: kernel not tested");
+            return;
+        }
+        let d = Device::Cpu;
+        for (m, k, n) in [
+            (37, 45, 50),
+            (200, 400, 33),
+            (13, 227, 512),
+            (64, 1, 40),
+            (5, 300, 7),
+        ] {
+            let a = Tensor::randn(0f32, 1.0, (m, k), &d).unwrap();
+            let b = Tensor::randn(0f32, 1.0, (k, n), &d).unwrap();
+            let at = a.t().unwrap().contiguous().unwrap();
+            let bt = b.t().unwrap().contiguous().unwrap();
+            let want: Vec<f32> = a
+                .matmul(&b)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let scale = want.iter().fold(0.0f32, |s, x| s.max(x.abs()));
+            for (x, y) in [(a.clone(), b.clone()), (at.t().unwrap(), bt.t().unwrap())] {
+                let got: Vec<f32> = matmul_avx512(&x, &y)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                for (g, w) in got.iter().zip(&want) {
+                    assert!(
+                        (g - w).abs() <= 1e-5 * scale.max(1.0),
+                        "{m}x{k}x{n}: {g} vs {w}"
+                    );
+                }
+            }
+        }
+    }
+}

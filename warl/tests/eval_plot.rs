@@ -1,0 +1,100 @@
+//! End to end: a short `warl train`, then `warl eval` of its checkpoint and `warl plot` of
+//! its metrics.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+
+#[test]
+fn train_then_eval_and_plot() {
+    let t0 = Instant::now();
+    let tmp = TempDir::new("eval-plot");
+    let cfg = train_config(tmp.path(), "train.toml", &small_nets());
+    let runs = tmp.join("runs");
+    let run_dir = runs.join("e");
+    let r = warl(
+        &args(&[
+            "train",
+            "--run",
+            "e",
+            "--runs-dir",
+            &runs.display().to_string(),
+            "--config",
+            &cfg.display().to_string(),
+            "--task",
+            "reach",
+            "--robot",
+            "go2",
+            "--iterations",
+            "3",
+            "--envs",
+            "4",
+            "--actors",
+            "1",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(45),
+    );
+    assert!(r.status.success(), "train failed:\n{}", r.stderr);
+    eprintln!("train: {:?}", r.wall);
+
+    let dir = run_dir.display().to_string();
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &dir,
+            "--task",
+            "reach",
+            "--robot",
+            "go2",
+            "--episodes",
+            "20",
+            "--envs",
+            "20",
+            "--alpha",
+            "0",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(50),
+    );
+    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
+    eprintln!("eval: {:?}", r.wall);
+    let j: serde_json::Value = serde_json::from_str(r.stdout.trim())
+        .unwrap_or_else(|e| panic!("eval --json printed no JSON object ({e}):\n{}", r.stdout));
+    let s = j["success_rate"].as_f64().expect("success_rate");
+    assert!((0.0..=1.0).contains(&s), "{j}");
+    assert_eq!(j["episodes"].as_u64(), Some(20), "{j}");
+    assert_eq!(j["checkpoint_iteration"].as_u64(), Some(3), "{j}");
+    assert_eq!(j["alpha"].as_f64(), Some(0.0), "{j}");
+    let (g, st) = (
+        j["goal_episodes"].as_u64().unwrap(),
+        j["stay_episodes"].as_u64().unwrap(),
+    );
+    assert_eq!(g + st, 20, "{j}");
+
+    let r = warl(&args(&["plot", &dir]), tmp.path(), Duration::from_secs(30));
+    assert!(r.status.success(), "plot failed:\n{}", r.stderr);
+    eprintln!("plot: {:?}", r.wall);
+    for name in ["learning.png", "reward_terms.png", "success_alpha.png"] {
+        let p = run_dir.join(name);
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(bytes.len() > 1000, "{name}: only {} bytes", bytes.len());
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name} is not a PNG");
+    }
+    // A run without metrics is an error, not a panic or an empty figure.
+    let empty = tmp.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let r = warl(
+        &args(&["plot", &empty.display().to_string()]),
+        tmp.path(),
+        Duration::from_secs(20),
+    );
+    assert!(!r.status.success());
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    eprintln!("eval/plot test: {:?}", t0.elapsed());
+}
