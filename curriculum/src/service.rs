@@ -97,7 +97,7 @@ pub async fn run_curriculum(
         &session,
         keys::episodes_all(&cfg.run)?,
         256,
-        limits.clone(),
+        limits,
     )
     .await?;
     let stats = TypedSubscriber::<LearnerStats>::declare(

@@ -1,6 +1,7 @@
 //! # warl-learner: the PPO learner of WARL (Wrench-Augmented RL)
 //!
-//! Library only (no networking). Read in this order:
+//! PPO is library code with no networking; [`service`] wraps it as the learner role over
+//! Zenoh. Read in this order:
 //!
 //! | module | what |
 //! |---|---|
@@ -12,6 +13,7 @@
 //! | [`ppo`] | [`Ppo::update`] on a [`RolloutStorage`], adaptive KL schedule, frozen pi_w |
 //! | [`adam`] | [`Adam`] with saveable state |
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
+//! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
 //! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, AVX-512 matmul: a fast step |
 
 pub mod adam;

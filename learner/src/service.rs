@@ -292,7 +292,7 @@ pub async fn run_learner(
         &session,
         keys::rollouts_all(&cfg.run).map_err(|e| LearnerError::InvalidInput(e.to_string()))?,
         256,
-        limits.clone(),
+        limits,
     )
     .await
     .map_err(bus)?;

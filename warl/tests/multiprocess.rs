@@ -1,8 +1,11 @@
 //! Router, learner, curriculum and two actors as separate OS processes on loopback (issue 3,
-//! "Tests"): one actor is killed (SIGKILL) mid-run and the learner goes on with the other.
+//! "Tests"): one actor is killed (SIGKILL) mid-run and the learner goes on with the other;
+//! the learner is stopped and resumed under running actors; a hung actor (SIGSTOP) holds an
+//! iteration back at most `rollout_timeout_s`.
 
 mod common;
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -28,7 +31,7 @@ fn wait_for(
                 tails.join("\n")
             );
         }
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Duration::from_millis(50));
     }
     let tails: Vec<String> = procs.iter().map(|p| p.log_tail(25)).collect();
     panic!(
@@ -37,25 +40,42 @@ fn wait_for(
     );
 }
 
-#[test]
-fn five_processes_and_an_actor_killed_mid_run() {
-    let t0 = Instant::now();
-    let tmp = TempDir::new("multiprocess");
-    let mut over = small_nets();
-    // The learner waits this long for a missing actor's batch once the first one is in.
-    over.push(("run.rollout_timeout_s", toml::Value::Float(3.0)));
-    over.push(("run.checkpoint_every", toml::Value::Integer(5)));
-    let cfg = train_config(tmp.path(), "train.toml", &over);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let runs = tmp.join("runs");
-    let run_dir = runs.join("mp");
-    let role = |role: &str, extra: &[&str]| -> Vec<String> {
+/// The command lines of one run's roles, all clients of one router endpoint.
+struct Roles {
+    tmp: TempDir,
+    endpoint: String,
+    runs: PathBuf,
+    run_dir: PathBuf,
+    cfg: PathBuf,
+}
+
+impl Roles {
+    fn new(tag: &str, rollout_timeout_s: f64) -> Roles {
+        let tmp = TempDir::new(tag);
+        let mut over = small_nets();
+        // The learner waits this long for a missing actor's batch once the first one is in.
+        over.push((
+            "run.rollout_timeout_s",
+            toml::Value::Float(rollout_timeout_s),
+        ));
+        over.push(("run.checkpoint_every", toml::Value::Integer(5)));
+        let cfg = train_config(tmp.path(), "train.toml", &over);
+        let runs = tmp.join("runs");
+        Roles {
+            endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+            run_dir: runs.join("mp"),
+            runs,
+            cfg,
+            tmp,
+        }
+    }
+    fn spawn(&self, name: &str, role: &str, extra: &[&str]) -> Proc {
         let mut a = args(&[
             role,
             "--run",
             "mp",
             "--runs-dir",
-            &runs.display().to_string(),
+            &self.runs.display().to_string(),
             "--task",
             "reach",
             "--robot",
@@ -65,29 +85,77 @@ fn five_processes_and_an_actor_killed_mid_run() {
             "--iterations",
             "500",
             "--config",
-            &cfg.display().to_string(),
+            &self.cfg.display().to_string(),
             "--connect",
-            &endpoint,
+            &self.endpoint,
         ]);
-        a.extend(extra.iter().map(|s| s.to_string()));
-        a
-    };
+        a.extend(args(extra));
+        Proc::spawn(name, &a, self.tmp.path())
+    }
+    fn router(&self) -> Proc {
+        Proc::spawn(
+            "router",
+            &args(&["router", "--listen", &self.endpoint]),
+            self.tmp.path(),
+        )
+    }
+    fn metrics(&self) -> Vec<serde_json::Value> {
+        metrics(&self.run_dir)
+    }
+}
+
+fn stop_cleanly(procs: &mut [&mut Proc]) {
+    for p in procs.iter() {
+        p.sigterm();
+    }
+    for p in procs.iter_mut() {
+        let st = p.wait_timeout(Duration::from_secs(20));
+        let tail = p.log_tail(30);
+        let st = st.unwrap_or_else(|| panic!("{} did not stop on SIGTERM\n{tail}", p.name));
+        assert!(st.success(), "{} exited with {st}\n{tail}", p.name);
+    }
+}
+
+fn signal(p: &Proc, sig: &str) {
+    let st = std::process::Command::new("kill")
+        .arg(sig)
+        .arg(p.pid().to_string())
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill {sig} {}", p.name);
+}
+
+fn assert_in_order(m: &[serde_json::Value]) {
+    for (i, x) in m.iter().enumerate() {
+        assert_eq!(
+            x["iteration"].as_u64(),
+            Some(i as u64),
+            "iterations in order, no repeats: {x}"
+        );
+        assert!(x["env_steps"].as_u64().unwrap() > 0);
+        assert!(
+            x["policy_lag_max"].as_u64().unwrap() <= 1,
+            "max_policy_lag is 1: {x}"
+        );
+    }
+}
+
+#[test]
+fn five_processes_an_actor_killed_and_the_learner_resumed() {
+    let t0 = Instant::now();
+    let r = Roles::new("multiprocess", 3.0);
+    let both = vec!["actor-a".to_string(), "actor-b".to_string()];
 
     // Any start order: the clients come up before the router they connect to.
-    let mut actor_a = Proc::spawn("actor-a", &role("actor", &["--id", "actor-a"]), tmp.path());
-    let mut learner = Proc::spawn("learner", &role("learner", &[]), tmp.path());
-    let mut curriculum = Proc::spawn("curriculum", &role("curriculum", &[]), tmp.path());
+    let mut actor_a = r.spawn("actor-a", "actor", &["--id", "actor-a"]);
+    let mut learner = r.spawn("learner", "learner", &[]);
+    let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
     std::thread::sleep(Duration::from_millis(500));
-    let mut router = Proc::spawn(
-        "router",
-        &args(&["router", "--listen", &endpoint]),
-        tmp.path(),
-    );
-    let mut actor_b = Proc::spawn("actor-b", &role("actor", &["--id", "actor-b"]), tmp.path());
+    let mut router = r.router();
+    let mut actor_b = r.spawn("actor-b", "actor", &["--id", "actor-b"]);
 
-    let both = vec!["actor-a".to_string(), "actor-b".to_string()];
     wait_for(
-        "an iteration with both actors",
+        "two iterations with both actors",
         Duration::from_secs(30),
         &mut [
             &mut router,
@@ -96,25 +164,24 @@ fn five_processes_and_an_actor_killed_mid_run() {
             &mut actor_a,
             &mut actor_b,
         ],
-        || metrics(&run_dir).iter().any(|m| actors_of(m) == both),
+        || r.metrics().iter().filter(|m| actors_of(m) == both).count() >= 2,
     );
-    let with_both = metrics(&run_dir).len();
     eprintln!(
-        "both actors in by iteration {} ({:?})",
-        with_both - 1,
+        "two iterations with both actors by iteration {} ({:?})",
+        r.metrics().len() - 1,
         t0.elapsed()
     );
 
     // A crash: SIGKILL, no clean liveliness undeclare.
     actor_b.kill();
-    let killed_at = metrics(&run_dir).len();
+    let killed_at = r.metrics().len();
     let t_kill = Instant::now();
     wait_for(
         "three iterations with only actor-a after the kill",
         Duration::from_secs(30),
         &mut [&mut router, &mut learner, &mut curriculum, &mut actor_a],
         || {
-            metrics(&run_dir)[killed_at..]
+            r.metrics()[killed_at..]
                 .iter()
                 .filter(|m| actors_of(m) == ["actor-a"])
                 .count()
@@ -125,7 +192,7 @@ fn five_processes_and_an_actor_killed_mid_run() {
         "three survivor-only iterations {:?} after the kill",
         t_kill.elapsed()
     );
-    let m = metrics(&run_dir);
+    let m = r.metrics();
     // At most the iteration in flight when actor-b died still holds its batch.
     let after: Vec<Vec<String>> = m[killed_at..].iter().map(actors_of).collect();
     let with_b = after
@@ -142,14 +209,7 @@ fn five_processes_and_an_actor_killed_mid_run() {
             "only the first iteration after the kill may hold actor-b"
         );
     }
-    for (i, x) in m.iter().enumerate() {
-        assert_eq!(
-            x["iteration"].as_u64(),
-            Some(i as u64),
-            "iterations in order: {x}"
-        );
-        assert!(x["env_steps"].as_u64().unwrap() > 0);
-    }
+    assert_in_order(&m);
     let last = m.last().unwrap();
     assert_eq!(actors_of(last), ["actor-a"]);
     assert_eq!(
@@ -162,29 +222,144 @@ fn five_processes_and_an_actor_killed_mid_run() {
         Some(2 * 4 * 48)
     );
 
+    // Stop the learner (SIGTERM: exit checkpoint), restart it with --resume under the
+    // running actor and curriculum: it continues at the next iteration.
+    stop_cleanly(&mut [&mut learner]);
+    let n1 = r.metrics().len();
+    let latest = read_json(&r.run_dir.join("checkpoints/latest.json"));
+    assert_eq!(
+        latest["iteration"].as_u64(),
+        Some(n1 as u64),
+        "exit checkpoint: {latest}"
+    );
+    std::thread::sleep(Duration::from_millis(1000)); // the actor finishes its batch meanwhile
+    let mut learner = r.spawn("learner-resumed", "learner", &["--resume"]);
+    wait_for(
+        "three iterations of the resumed learner",
+        Duration::from_secs(30),
+        &mut [&mut router, &mut learner, &mut curriculum, &mut actor_a],
+        || r.metrics().len() >= n1 + 3,
+    );
+    let m = r.metrics();
+    assert_in_order(&m);
+    assert!(m[n1..].iter().all(|x| actors_of(x) == ["actor-a"]));
+    assert!(
+        m[n1]["wall_time_s"].as_f64().unwrap() >= m[n1 - 1]["wall_time_s"].as_f64().unwrap(),
+        "wall time continues across the restart"
+    );
+
     // Clean shutdown of every role on SIGTERM.
-    for p in [&mut actor_a, &mut learner, &mut curriculum] {
-        p.sigterm();
-    }
-    for p in [&mut actor_a, &mut learner, &mut curriculum] {
-        let tail = p.log_tail(30);
-        let st = p
-            .wait_timeout(Duration::from_secs(20))
-            .unwrap_or_else(|| panic!("{} did not stop on SIGTERM\n{tail}", p.name));
-        assert!(st.success(), "{} exited with {st}\n{tail}", p.name);
-    }
-    router.sigterm();
-    let st = router
-        .wait_timeout(Duration::from_secs(10))
-        .expect("router did not stop on SIGTERM");
-    assert!(st.success(), "router exited with {st}");
+    stop_cleanly(&mut [&mut actor_a, &mut learner, &mut curriculum]);
+    stop_cleanly(&mut [&mut router]);
 
     // The learner's exit checkpoint covers every iteration it logged.
-    let n = metrics(&run_dir).len() as u64;
-    let latest = read_json(&run_dir.join("checkpoints/latest.json"));
+    let n = r.metrics().len() as u64;
+    let latest = read_json(&r.run_dir.join("checkpoints/latest.json"));
     assert_eq!(latest["iteration"].as_u64(), Some(n), "{latest}");
-    assert!(run_dir.join("config.toml").exists());
-    let cur = read_json(&run_dir.join("curriculum.json"));
+    assert!(r.run_dir.join("config.toml").exists());
+    let cur = read_json(&r.run_dir.join("curriculum.json"));
     assert!(cur["iteration"].as_u64().unwrap() >= n - 1, "{cur}");
     eprintln!("{n} iterations, total {:?}", t0.elapsed());
+}
+
+#[test]
+fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
+    let t0 = Instant::now();
+    let timeout_s = 1.5;
+    let r = Roles::new("multiprocess-hung", timeout_s);
+    let both = vec!["actor-a".to_string(), "actor-b".to_string()];
+    let mut router = r.router();
+    let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
+    let mut learner = r.spawn("learner", "learner", &[]);
+    let mut actor_a = r.spawn("actor-a", "actor", &["--id", "actor-a"]);
+    let mut actor_b = r.spawn("actor-b", "actor", &["--id", "actor-b"]);
+    wait_for(
+        "two iterations with both actors",
+        Duration::from_secs(30),
+        &mut [
+            &mut router,
+            &mut learner,
+            &mut curriculum,
+            &mut actor_a,
+            &mut actor_b,
+        ],
+        || r.metrics().iter().filter(|m| actors_of(m) == both).count() >= 2,
+    );
+
+    // Frozen, not dead: its session and liveliness token stay up (for the link lease,
+    // 10 s by default), so the learner keeps waiting for it, but never longer than the timeout.
+    signal(&actor_b, "-STOP");
+    let stopped_at = r.metrics().len();
+    let t_stop = Instant::now();
+    wait_for(
+        "two iterations while actor-b is frozen",
+        Duration::from_secs(20),
+        &mut [&mut router, &mut learner, &mut curriculum, &mut actor_a],
+        || {
+            r.metrics()[stopped_at..]
+                .iter()
+                .filter(|m| actors_of(m) == ["actor-a"])
+                .count()
+                >= 2
+        },
+    );
+    let frozen_for = t_stop.elapsed();
+    signal(&actor_b, "-CONT");
+    eprintln!("two iterations without the frozen actor in {frozen_for:?}");
+    assert!(
+        frozen_for < Duration::from_secs(9),
+        "iterations must not wait for the lease"
+    );
+    let m = r.metrics();
+    let solo: Vec<&serde_json::Value> = m[stopped_at..]
+        .iter()
+        .filter(|x| actors_of(x) == ["actor-a"])
+        .collect();
+    for x in &solo {
+        let c = x["collect_time_s"].as_f64().unwrap();
+        assert!(
+            c <= timeout_s + 2.0,
+            "collect waited {c} s with rollout_timeout_s {timeout_s}: {x}"
+        );
+    }
+    assert!(
+        solo.iter()
+            .any(|x| x["collect_time_s"].as_f64().unwrap() >= timeout_s * 0.9),
+        "the learner waited for the live but frozen actor: {solo:?}"
+    );
+
+    // Thawed, it rejoins: later iterations hold both actors again, never a batch older than
+    // max_policy_lag (stale ones are dropped and counted instead).
+    let thawed_at = r.metrics().len();
+    wait_for(
+        "actor-b back in an iteration",
+        Duration::from_secs(20),
+        &mut [
+            &mut router,
+            &mut learner,
+            &mut curriculum,
+            &mut actor_a,
+            &mut actor_b,
+        ],
+        || {
+            r.metrics()[thawed_at..]
+                .iter()
+                .any(|m| actors_of(m) == both)
+        },
+    );
+    let m = r.metrics();
+    assert_in_order(&m);
+    let dropped: Vec<u64> = m
+        .iter()
+        .map(|x| x["dropped_batches"].as_u64().unwrap())
+        .collect();
+    assert!(
+        dropped.windows(2).all(|w| w[0] <= w[1]),
+        "dropped_batches is a running count: {dropped:?}"
+    );
+    eprintln!("dropped batches: {}", dropped.last().unwrap());
+
+    stop_cleanly(&mut [&mut actor_a, &mut actor_b, &mut learner, &mut curriculum]);
+    stop_cleanly(&mut [&mut router]);
+    eprintln!("hung-actor test: {:?}", t0.elapsed());
 }
