@@ -5,6 +5,9 @@
 //! directory, and a user file of the same shape replaces an embedded one. Unknown keys and
 //! out-of-range values are errors that name the key.
 
+// `!(x > 0.0)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use serde::Deserialize;
 use std::path::Path;
 

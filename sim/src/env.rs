@@ -273,8 +273,8 @@ impl Env {
         let dt = spec.cfg.sim.dt;
         for _ in 0..spec.cfg.sim.decimation {
             self.rw.joint_state(&mut self.q, &mut self.qd);
-            for j in 0..self.q.len() {
-                self.tau[j] = spec.act.torque(j, q_ref[j], self.q[j], self.qd[j]);
+            for (j, tau) in self.tau.iter_mut().enumerate() {
+                *tau = spec.act.torque(j, q_ref[j], self.q[j], self.qd[j]);
             }
             let rot = *self.rw.torso().rotation();
             self.rw.apply(&self.tau, wrench.to_world(rot));

@@ -98,6 +98,7 @@ fn e_dof_norm(s: &RobotState) -> f32 {
 
 /// Weighted reward terms for one step; `theta` is the accumulated rotation about the task
 /// axis (dynamic tasks), `w_cur` the curriculum weight of Table I.
+#[allow(clippy::too_many_arguments)]
 pub fn reward_terms(
     kind: TaskKind,
     s: &RobotState,

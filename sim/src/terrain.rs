@@ -3,6 +3,9 @@
 //! Boxes make height queries exact (the 187-point height scan reads the same surface that
 //! rapier collides with, checked against ray casts in the tests) and cost nothing to build.
 
+// `!(x > 0.0)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use rapier3d::prelude::*;
 
 use crate::config::TerrainConfig;

@@ -1,5 +1,8 @@
 //! Physics checked against physics: standing under PD, gravity compensation, torque limits.
 
+// Expected values are written as `weight * term`, as in Tables II-III.
+#![allow(clippy::neg_multiply, clippy::needless_range_loop)]
+
 use warl_sim::{Env, EnvConfig, EnvSpec, JointModel, Wrench};
 
 fn cfg(robot: &str, model: JointModel) -> EnvConfig {

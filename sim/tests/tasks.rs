@@ -1,5 +1,8 @@
 //! Reward terms against hand-computed values, success criteria, observations, terrain.
 
+// Expected values are written as `weight * term`, as in Tables II-III.
+#![allow(clippy::neg_multiply, clippy::needless_range_loop)]
+
 use rapier3d::math::{Rotation, Vector};
 use rapier3d::prelude::*;
 use warl_sim::config::{RewardConfig, TaskConfig, TaskKind, TerrainConfig};

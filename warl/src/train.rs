@@ -1,6 +1,9 @@
 //! Training configuration and the four roles (router, learner, curriculum, actor), run as
 //! separate processes or all in one (`warl train`), always talking over Zenoh.
 
+// `!(x > 0.0)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
