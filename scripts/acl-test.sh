@@ -10,8 +10,9 @@
 #   - a wrong password                           -> the session cannot open
 # Exit 0 when all hold.
 #
-# The router runs inside the Python process (zenoh-python has auth_usrpwd built in); the warl
-# binary as built today has neither auth_usrpwd nor transport_tls (see README).
+# The router runs inside the Python process (zenoh-python has auth_usrpwd built in). The warl
+# binary now builds zenoh with auth_usrpwd and transport_tls too, but `warl router` with these
+# files is not yet covered by this test.
 #   PYTHON=/path/to/python scripts/acl-test.sh   # an interpreter that has zenoh 1.10
 set -euo pipefail
 cd "$(dirname "$0")/.."
