@@ -368,16 +368,18 @@ impl Env {
             report: None,
             non_finite: false,
         };
-        if fell || timeout {
-            let ok = timeout
-                && !fell
-                && task::success(kind, &spec.cfg.task, &s, &self.target, self.theta);
-            if out.truncated {
-                task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
-            }
-            out.report = self.finish(ok, fell, false);
-            self.reset(spec);
+        if !(fell || timeout) {
+            // The state just computed is the next observation: no second state read.
+            task::observe(kind, &s, &self.target, self.theta, &spec.terrain, obs);
+            return out;
         }
+        let ok =
+            timeout && !fell && task::success(kind, &spec.cfg.task, &s, &self.target, self.theta);
+        if out.truncated {
+            task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
+        }
+        out.report = self.finish(ok, fell, false);
+        self.reset(spec);
         self.observe(spec, obs);
         out
     }
