@@ -15,8 +15,10 @@
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
 //! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
 //! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, AVX-512 matmul: a fast step |
+//! | [`alloc`] | [`tune_allocator`]: keep freed tensor buffers for reuse (no page faults per step) |
 
 pub mod adam;
+pub mod alloc;
 pub mod bench;
 pub mod config;
 pub mod distributions;
@@ -32,6 +34,7 @@ mod sgemm;
 mod st;
 
 pub use adam::Adam;
+pub use alloc::tune_allocator;
 pub use bench::{bench_ppo_step, bench_ppo_step_with, BenchConfig, BenchReport};
 pub use config::{PolicyConfig, PpoConfig, Schedule};
 pub use error::{LearnerError, Result};

@@ -40,9 +40,14 @@ fn matmul_avx512(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let (da, db) = (ca.as_slice::<f32>()?, cb.as_slice::<f32>()?);
     let va = View::new(da, la.start_offset(), m, k, la.stride())?;
     let vb = View::new(db, lb.start_offset(), k, n, lb.stride())?;
-    let mut c = vec![0.0f32; m * n];
-    // SAFETY: `use_avx512` checked the CPU; views are bounds-checked in `View::new`.
-    unsafe { sgemm_avx512(&va, &vb, &mut c, m, n, k) };
+    // Not zeroed: the first K block stores every element of C before any block reads it.
+    let mut c: Vec<f32> = Vec::with_capacity(m * n);
+    // SAFETY: `use_avx512` checked the CPU; views are bounds-checked in `View::new`; the
+    // kernel writes all m x n elements of `c` (k >= 1), so the length can then be set.
+    unsafe {
+        sgemm_avx512(&va, &vb, c.as_mut_ptr(), m, n, k);
+        c.set_len(m * n);
+    }
     drop((sa, sb));
     Ok(Tensor::from_vec(c, (m, n), a.device())?)
 }
@@ -92,10 +97,14 @@ impl<'a> View<'a> {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: &mut [f32], m: usize, n: usize, k: usize) {
+unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: *mut f32, m: usize, n: usize, k: usize) {
     let nb = n.div_ceil(NR);
     let mut bpack = vec![0.0f32; nb * KC * NR];
     let mut apack = vec![0.0f32; MC.div_ceil(MR) * KC * MR];
+    // Full MR-row panels of a row-major or column-major A are read in place by the kernel
+    // (the stride pattern is an argument); only other layouts and the ragged last panel are
+    // packed. Packing a row-major A is a transpose, which cost ~15 % of a PPO step.
+    let direct = a.cs == 1 || a.rs == 1;
     let mut pc = 0;
     while pc < k {
         let kc = KC.min(k - pc);
@@ -106,26 +115,39 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: &mut [f32], m: usize, n: u
             let w = NR.min(n - j0);
             for kk in 0..kc {
                 let dst = &mut panel[kk * NR..kk * NR + NR];
-                if b.cs == 1 {
+                if b.cs == 1 && w == NR {
+                    use std::arch::x86_64::*;
+                    let s = &b.data[b.off + (pc + kk) * b.rs + j0..][..NR];
+                    _mm512_storeu_ps(dst.as_mut_ptr(), _mm512_loadu_ps(s.as_ptr()));
+                    _mm512_storeu_ps(
+                        dst.as_mut_ptr().add(16),
+                        _mm512_loadu_ps(s.as_ptr().add(16)),
+                    );
+                } else if b.cs == 1 {
                     let s = b.off + (pc + kk) * b.rs + j0;
                     dst[..w].copy_from_slice(&b.data[s..s + w]);
+                    dst[w..].iter_mut().for_each(|d| *d = 0.0);
                 } else {
                     for (jj, d) in dst[..w].iter_mut().enumerate() {
                         *d = b.at(pc + kk, j0 + jj);
                     }
+                    dst[w..].iter_mut().for_each(|d| *d = 0.0);
                 }
-                dst[w..].iter_mut().for_each(|d| *d = 0.0);
             }
         }
         let mut ic = 0;
         while ic < m {
             let mc = MC.min(m - ic);
             let na = mc.div_ceil(MR);
-            // Pack A[ic..ic+mc, pc..pc+kc] into row panels of MR (zero padded).
+            // Pack the A panels the kernel cannot read in place: MR rows of
+            // A[.., pc..pc+kc] each (zero padded).
             for p in 0..na {
-                let panel = &mut apack[p * kc * MR..(p + 1) * kc * MR];
                 let i0 = ic + p * MR;
                 let h = MR.min(m - i0);
+                if direct && h == MR {
+                    continue;
+                }
+                let panel = &mut apack[p * kc * MR..(p + 1) * kc * MR];
                 for kk in 0..kc {
                     let dst = &mut panel[kk * MR..kk * MR + MR];
                     for (ii, d) in dst[..h].iter_mut().enumerate() {
@@ -141,8 +163,20 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: &mut [f32], m: usize, n: u
                 for p in 0..na {
                     let i0 = ic + p * MR;
                     let h = MR.min(m - i0);
-                    let ap = apack[p * kc * MR..].as_ptr();
-                    kernel(kc, ap, bp, c, n, i0, j0, h, w, pc > 0);
+                    let acc = pc > 0;
+                    if direct && h == MR {
+                        // In bounds: View::new checked the last element of A, and this
+                        // panel lies inside A (h == MR rows, kc columns from pc).
+                        let ap = a.data.as_ptr().add(a.off + i0 * a.rs + pc * a.cs);
+                        if a.cs == 1 {
+                            kernel::<true>(kc, ap, a.rs, bp, c, n, i0, j0, h, w, acc);
+                        } else {
+                            kernel::<false>(kc, ap, a.cs, bp, c, n, i0, j0, h, w, acc);
+                        }
+                    } else {
+                        let ap = apack[p * kc * MR..].as_ptr();
+                        kernel::<false>(kc, ap, MR, bp, c, n, i0, j0, h, w, acc);
+                    }
                 }
             }
             ic += mc;
@@ -151,15 +185,20 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: &mut [f32], m: usize, n: u
     }
 }
 
-/// C[i0.., j0..] (+)= Apanel (MR x kc) * Bpanel (kc x NR); only `h x w` is written.
+/// C[i0.., j0..] (+)= A (MR x kc) * Bpanel (kc x NR); only `h x w` is written.
+///
+/// A's element (r, kk) is at `ap + r * lda + kk` when `ROWS` (row-major A read in place:
+/// twelve row streams), else at `ap + kk * lda + r` (a packed panel, `lda = MR`, or a
+/// column-major A read in place).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn kernel(
+unsafe fn kernel<const ROWS: bool>(
     kc: usize,
     ap: *const f32,
+    lda: usize,
     bp: *const f32,
-    c: &mut [f32],
+    c: *mut f32,
     ldc: usize,
     i0: usize,
     j0: usize,
@@ -169,14 +208,27 @@ unsafe fn kernel(
 ) {
     use std::arch::x86_64::*;
     let mut acc = [_mm512_setzero_ps(); 2 * MR];
-    for kk in 0..kc {
-        let b0 = _mm512_loadu_ps(bp.add(kk * NR));
-        let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
-        let arow = ap.add(kk * MR);
-        for r in 0..MR {
-            let av = _mm512_set1_ps(*arow.add(r));
-            acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
-            acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
+    if ROWS {
+        let rows: [*const f32; MR] = std::array::from_fn(|r| ap.add(r * lda));
+        for kk in 0..kc {
+            let b0 = _mm512_loadu_ps(bp.add(kk * NR));
+            let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
+            for r in 0..MR {
+                let av = _mm512_set1_ps(*rows[r].add(kk));
+                acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
+                acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
+            }
+        }
+    } else {
+        for kk in 0..kc {
+            let b0 = _mm512_loadu_ps(bp.add(kk * NR));
+            let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
+            let arow = ap.add(kk * lda);
+            for r in 0..MR {
+                let av = _mm512_set1_ps(*arow.add(r));
+                acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
+                acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
+            }
         }
     }
     let m0: __mmask16 = if w >= 16 {
@@ -192,7 +244,7 @@ unsafe fn kernel(
         0
     };
     for r in 0..h {
-        let row = c.as_mut_ptr().add((i0 + r) * ldc + j0);
+        let row = c.add((i0 + r) * ldc + j0);
         let (mut v0, mut v1) = (acc[2 * r], acc[2 * r + 1]);
         if accumulate {
             v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, row));
@@ -204,7 +256,7 @@ unsafe fn kernel(
 }
 
 #[cfg(not(target_arch = "x86_64"))]
-unsafe fn sgemm_avx512(_: &View<'_>, _: &View<'_>, _: &mut [f32], _: usize, _: usize, _: usize) {
+unsafe fn sgemm_avx512(_: &View<'_>, _: &View<'_>, _: *mut f32, _: usize, _: usize, _: usize) {
     unreachable!("use_avx512 is false off x86-64")
 }
 

@@ -24,6 +24,11 @@ pub struct EvalArgs {
     /// Wrench scale alpha of eqs. (6)-(7); 0 evaluates the joint policy alone.
     #[arg(long, default_value_t = 0.0)]
     pub alpha: f32,
+    /// Replay the run's saved wrench W_saved (from its curriculum.json) times this scale
+    /// instead of the wrench policy: the Joint-only adaptation condition of Algorithm 1
+    /// (`Step(q_ref, sigma W_saved(t))`). Excludes a non-zero --alpha.
+    #[arg(long)]
+    pub replay: Option<f32>,
     /// Parallel robots.
     #[arg(long, default_value_t = 50)]
     pub envs: usize,
@@ -47,6 +52,9 @@ struct EvalReport {
     mean_length: f64,
     terminated_rate: f64,
     alpha: f32,
+    /// Scale of the replayed saved wrench, when --replay was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    replay_scale: Option<f32>,
     checkpoint_iteration: u64,
     task: String,
     robot: String,
@@ -84,6 +92,26 @@ pub fn load(p: &Path) -> Result<(ActorCritic, ObsNormalizer, CheckpointMeta)> {
     Ok((model, norm, meta))
 }
 
+/// W_saved of the run that holds `checkpoint` (its `curriculum.json`, found next to
+/// `checkpoints/`).
+fn saved_wrench(checkpoint: &Path) -> Result<Vec<[f32; 6]>> {
+    let latest = locate(checkpoint);
+    let run_dir = latest
+        .parent()
+        .and_then(|d| d.parent())
+        .unwrap_or(Path::new("."));
+    let path = run_dir.join("curriculum.json");
+    let cur = warl_curriculum::SwitchingCurriculum::load(&path)
+        .with_context(|| format!("--replay: reading the saved wrench from {}", path.display()))?;
+    let steps = cur.saved_wrench().steps.clone();
+    anyhow::ensure!(
+        !steps.is_empty(),
+        "--replay: {} holds no saved wrench yet",
+        path.display()
+    );
+    Ok(steps)
+}
+
 pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
     anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
@@ -108,11 +136,25 @@ pub fn run(a: EvalArgs) -> Result<()> {
         env.obs_dim(),
         env.num_joints()
     );
-    env.set_wrench_source(if a.alpha > 0.0 {
-        WrenchSource::Policy { alpha: a.alpha }
-    } else {
-        WrenchSource::None
-    });
+    let source = match a.replay {
+        Some(k) => {
+            anyhow::ensure!(
+                a.alpha == 0.0,
+                "--replay excludes --alpha: the wrench comes from W_saved, not from the policy"
+            );
+            anyhow::ensure!(
+                k.is_finite() && (0.0..=1.0).contains(&k),
+                "--replay: must be in [0, 1], got {k}"
+            );
+            WrenchSource::Replay {
+                scale: k,
+                saved: std::sync::Arc::new(saved_wrench(&a.checkpoint)?),
+            }
+        }
+        None if a.alpha > 0.0 => WrenchSource::Policy { alpha: a.alpha },
+        None => WrenchSource::None,
+    };
+    env.set_wrench_source(source);
     env.set_iteration(meta.iteration);
     let (n, nj, ad) = (a.envs, env.num_joints(), env.action_dim());
     let mut reports = Vec::new();
@@ -160,6 +202,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         mean_length: reports.iter().map(|r| r.length as f64).sum::<f64>() / k,
         terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
         alpha: a.alpha,
+        replay_scale: a.replay,
         checkpoint_iteration: meta.iteration,
         task: a.task.clone(),
         robot: a.robot.clone(),

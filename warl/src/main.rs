@@ -140,6 +140,8 @@ struct BenchSimArgs {
 }
 
 fn main() -> Result<()> {
+    // Before any thread starts: keep the learner's large tensor buffers for reuse.
+    warl_learner::tune_allocator();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
