@@ -13,6 +13,7 @@
 //! | [`ppo`] | [`Ppo::update`] on a [`RolloutStorage`], adaptive KL schedule, frozen pi_w |
 //! | [`adam`] | [`Adam`] with saveable state |
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
+//! | [`tensorboard`] | TensorBoard event files mirroring `metrics.jsonl` |
 //! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
 //! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, AVX-512 matmul: a fast step |
 //! | [`alloc`] | [`tune_allocator`]: keep freed tensor buffers for reuse (no page faults per step) |
@@ -32,6 +33,7 @@ pub mod ppo;
 pub mod service;
 mod sgemm;
 mod st;
+pub mod tensorboard;
 
 pub use adam::Adam;
 pub use alloc::tune_allocator;

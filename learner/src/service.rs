@@ -313,6 +313,14 @@ pub async fn run_learner(
         .append(true)
         .open(&metrics_path)
         .map_err(|e| io_err(&metrics_path, e))?;
+    // TensorBoard mirror of metrics.jsonl; a failure to write it is logged, never fatal.
+    let mut tensorboard = match crate::tensorboard::EventWriter::create(&cfg.run_dir) {
+        Ok(w) => Some(w),
+        Err(e) => {
+            warn!(dir = %cfg.run_dir.display(), error = %e, "no TensorBoard event file");
+            None
+        }
+    };
     let mut cstate: Option<CurriculumState> = None;
     let mut dropped = 0u64;
     let mut report = LearnerReport::default();
@@ -471,6 +479,12 @@ pub async fn run_learner(
         let line =
             serde_json::to_string(&m).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
         writeln!(metrics_file, "{line}").map_err(|e| io_err(&metrics_path, e))?;
+        if let Some(w) = tensorboard.as_mut() {
+            if let Err(e) = w.write_iteration(&m) {
+                warn!(path = %w.path().display(), error = %e, "TensorBoard writes stopped");
+                tensorboard = None;
+            }
+        }
         let stats_msg = LearnerStats {
             run: cfg.run.clone(),
             iteration: version,

@@ -12,6 +12,11 @@ fn main() {
     let mut c = EnvConfig::load(&robot, "reach").unwrap();
     c.sim.joint_model = model;
     c.sim.solver_iterations = iters;
+    if let Some(n) = a.get(4).and_then(|s| s.parse().ok()) {
+        c.sim.stabilization_iterations = n;
+    }
+    c.sim.warmstart_joints = a.get(5).map(|s| s == "warm").unwrap_or(false);
+    let (c_stab, c_warm) = (c.sim.stabilization_iterations, c.sim.warmstart_joints);
     let spec = EnvSpec::new(c).unwrap();
     let mut env = Env::new(&spec, 0, 1);
     let q_def = spec.cfg.robot.q_def.clone();
@@ -26,5 +31,5 @@ fn main() {
             drift = drift.max((q - d).abs());
         }
     }
-    println!("{robot} {model:?} iters {iters}: z [{lo:.4}, {hi:.4}] joint offset {drift:.3} rad, {:.1} us/physics step", t0.elapsed().as_secs_f64() / 2000.0 * 1e6);
+    println!("{robot} {model:?} iters {iters} stab {} warm {}: z [{lo:.4}, {hi:.4}] joint offset {drift:.3} rad, {:.1} us/physics step", c_stab, c_warm, t0.elapsed().as_secs_f64() / 2000.0 * 1e6);
 }

@@ -31,8 +31,17 @@ pub struct SimParams {
     pub dt: f32,
     /// Physics steps per policy step (paper: 4, i.e. a 50 Hz policy).
     pub decimation: u32,
-    /// rapier solver iterations per physics step.
+    /// rapier solver iterations per physics step (rapier's substeps: dt is split).
     pub solver_iterations: usize,
+    /// rapier's stabilization (position-correction) passes per substep (its default: 1).
+    /// 0 skips the pass: faster, but joint and contact errors are then corrected only
+    /// through the velocity bias.
+    #[serde(default = "one")]
+    pub stabilization_iterations: usize,
+    /// Warm-start joint impulses from the previous substep (rapier's `warmstart_joints`,
+    /// off by default there). Stiffer joints per solver iteration.
+    #[serde(default)]
+    pub warmstart_joints: bool,
     pub joint_model: JointModel,
     /// lambda^joint of eq. (2).
     pub lambda_joint: f32,
@@ -50,6 +59,10 @@ pub struct SimParams {
     pub max_body_speed: f32,
     /// Friction coefficient of the terrain.
     pub terrain_friction: f32,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// A robot: actuation figures plus its MJCF text (`configs/robots/<name>.toml`).
@@ -294,6 +307,9 @@ impl SimParams {
         }
         if self.solver_iterations == 0 || self.solver_iterations > 64 {
             return Err(bad(f, "solver_iterations", "must be in 1..=64"));
+        }
+        if self.stabilization_iterations > 16 {
+            return Err(bad(f, "stabilization_iterations", "must be in 0..=16"));
         }
         for (name, v) in [
             ("lambda_joint", self.lambda_joint),

@@ -116,6 +116,14 @@ impl Actuation {
     }
 }
 
+/// The solver settings of `configs/sim.toml` (one place for both world constructors).
+fn set_integration_parameters(p: &mut IntegrationParameters, sim: &SimParams) {
+    p.dt = sim.dt;
+    p.num_solver_iterations = sim.solver_iterations;
+    p.num_internal_stabilization_iterations = sim.stabilization_iterations;
+    p.warmstart_joints = sim.warmstart_joints;
+}
+
 fn sim_err(reason: impl Into<String>) -> SimError {
     SimError::Robot(reason.into())
 }
@@ -140,8 +148,7 @@ impl RobotWorld {
 
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
-        world.integration_parameters.dt = sim.dt;
-        world.integration_parameters.num_solver_iterations = sim.solver_iterations;
+        set_integration_parameters(&mut world.integration_parameters, sim);
 
         let body_of = |name: &str| {
             mjcf.body_name_to_idx.get(name).copied().ok_or_else(|| {
@@ -400,8 +407,7 @@ impl RobotWorld {
     ) -> Self {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
-        world.integration_parameters.dt = sim.dt;
-        world.integration_parameters.num_solver_iterations = sim.solver_iterations;
+        set_integration_parameters(&mut world.integration_parameters, sim);
         let mut rw = Self {
             world,
             handles,
