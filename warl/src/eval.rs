@@ -36,6 +36,10 @@ pub struct EvalArgs {
     pub threads: usize,
     #[arg(long, default_value_t = 12345)]
     pub seed: u64,
+    /// Sample the actions from the Gaussian policy, as in training (default: the mean
+    /// action, as a deployed policy acts).
+    #[arg(long)]
+    pub stochastic: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -55,6 +59,7 @@ struct EvalReport {
     /// Scale of the replayed saved wrench, when --replay was given.
     #[serde(skip_serializing_if = "Option::is_none")]
     replay_scale: Option<f32>,
+    stochastic: bool,
     checkpoint_iteration: u64,
     task: String,
     robot: String,
@@ -157,13 +162,19 @@ pub fn run(a: EvalArgs) -> Result<()> {
     env.set_wrench_source(source);
     env.set_iteration(meta.iteration);
     let (n, nj, ad) = (a.envs, env.num_joints(), env.action_dim());
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
     let mut reports = Vec::new();
     let mut obs = vec![0.0f32; n * env.obs_dim()];
     let mut actions = vec![0.0f32; n * ad];
     while reports.len() < a.episodes {
         obs.copy_from_slice(env.observations());
         norm.normalize(&mut obs)?;
-        let (joint, wrench) = model.act_deterministic(&obs, n)?;
+        let (joint, wrench) = if a.stochastic {
+            let out = model.act(&obs, n, &mut rng, has_wrench)?;
+            (out.joint_actions, out.wrench_actions)
+        } else {
+            model.act_deterministic(&obs, n)?
+        };
         for i in 0..n {
             let row = &mut actions[i * ad..(i + 1) * ad];
             row[..nj].copy_from_slice(&joint[i * nj..(i + 1) * nj]);
@@ -203,6 +214,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
         alpha: a.alpha,
         replay_scale: a.replay,
+        stochastic: a.stochastic,
         checkpoint_iteration: meta.iteration,
         task: a.task.clone(),
         robot: a.robot.clone(),
