@@ -186,7 +186,7 @@ impl Env {
         );
         let target = spec.sample_target(&mut rng);
         let q_def = spec.cfg.robot.q_def.clone();
-        Self {
+        let mut env = Self {
             rw: RobotWorld::from_snapshot(
                 &spec.snapshot,
                 spec.handles.clone(),
@@ -206,7 +206,9 @@ impl Env {
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
             warmup: false,
-        }
+        };
+        env.rw.joint_state(&mut env.q, &mut env.qd);
+        env
     }
 
     /// Starts the episode clock at a random step so that a batch of envs does not time out
@@ -240,8 +242,8 @@ impl Env {
         self.ret = 0.0;
         self.wrench_log.clear();
         self.target = spec.sample_target(&mut self.rng);
-        self.q.copy_from_slice(&spec.cfg.robot.q_def);
-        self.qd.iter_mut().for_each(|x| *x = 0.0);
+        // The settled snapshot, not q_def: PD sag leaves the joints up to ~0.15 rad off it.
+        self.rw.joint_state(&mut self.q, &mut self.qd);
         self.last_wrench = Wrench::ZERO;
     }
 
@@ -271,8 +273,12 @@ impl Env {
     pub fn simulate(&mut self, spec: &EnvSpec, q_ref: &[f32], wrench: Wrench) {
         let axis = task::task_axis(spec.cfg.task.kind);
         let dt = spec.cfg.sim.dt;
-        for _ in 0..spec.cfg.sim.decimation {
-            self.rw.joint_state(&mut self.q, &mut self.qd);
+        // q and qd are current on entry (read after the last physics step or at reset), so
+        // the first substep reuses them.
+        for k in 0..spec.cfg.sim.decimation {
+            if k > 0 {
+                self.rw.joint_state(&mut self.q, &mut self.qd);
+            }
             for (j, tau) in self.tau.iter_mut().enumerate() {
                 *tau = spec.act.torque(j, q_ref[j], self.q[j], self.qd[j]);
             }
