@@ -131,6 +131,8 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             false,
         )],
     )?;
+    // Per-iteration success is ~30 episodes with 128 robots: far too noisy for Fig. 6.
+    const SMOOTH: usize = 20;
     let fig6 = out.join("success_alpha.png");
     grid(
         &fig6,
@@ -140,7 +142,10 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             "iteration",
             "",
             vec![
-                s("success rate", &|x| x.success_rate as f64),
+                Series {
+                    label: format!("success rate ({SMOOTH}-iteration mean)"),
+                    points: smoothed_success(&m, SMOOTH),
+                },
                 s("alpha", &|x| x.alpha as f64),
             ],
             true,
@@ -197,4 +202,24 @@ pub async fn watch(a: WatchArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Success rate over the last `window` iterations, weighted by their episode counts (an
+/// iteration with no finished episode adds nothing).
+fn smoothed_success(m: &[IterationMetrics], window: usize) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(m.len());
+    let (mut succ, mut eps) = (0.0f64, 0.0f64);
+    for (i, x) in m.iter().enumerate() {
+        succ += x.success_rate as f64 * x.episodes as f64;
+        eps += x.episodes as f64;
+        if i >= window {
+            let old = &m[i - window];
+            succ -= old.success_rate as f64 * old.episodes as f64;
+            eps -= old.episodes as f64;
+        }
+        if eps > 0.0 {
+            out.push((x.iteration as f64, (succ / eps).clamp(0.0, 1.0)));
+        }
+    }
+    out
 }
