@@ -77,6 +77,70 @@ fn train_then_eval_and_plot() {
     );
     assert_eq!(g + st, 20, "{j}");
 
+    // The learner mirrors metrics.jsonl into a TensorBoard event file.
+    let events: Vec<_> = std::fs::read_dir(&run_dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("events.out.tfevents.")
+        })
+        .collect();
+    assert_eq!(events.len(), 1, "one TensorBoard event file expected");
+    assert!(
+        events[0].metadata().unwrap().len() > 100,
+        "event file is empty"
+    );
+
+    let eval_with = |extra: &[&str]| {
+        let mut a = vec![
+            "eval",
+            "--checkpoint",
+            &dir,
+            "--task",
+            "reach",
+            "--robot",
+            "go2",
+            "--episodes",
+            "20",
+            "--envs",
+            "20",
+            "--json",
+        ];
+        a.extend_from_slice(extra);
+        warl(&args(&a), tmp.path(), Duration::from_secs(50))
+    };
+    // Sampled actions, as in training.
+    let r = eval_with(&["--stochastic"]);
+    assert!(
+        r.status.success(),
+        "eval --stochastic failed:\n{}",
+        r.stderr
+    );
+    let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(j["stochastic"].as_bool(), Some(true), "{j}");
+    assert_eq!(j["episodes"].as_u64(), Some(20), "{j}");
+    // Replaying the saved wrench: three iterations saved none, which is an error naming it;
+    // and the replay cannot be combined with the wrench policy.
+    for (extra, want) in [
+        (&["--replay", "0.5"][..], "saved wrench"),
+        (
+            &["--replay", "0.5", "--alpha", "0.5"][..],
+            "--replay excludes --alpha",
+        ),
+        (&["--replay", "1.5"][..], "--replay"),
+    ] {
+        let r = eval_with(extra);
+        assert!(!r.status.success(), "{extra:?} should fail");
+        assert!(
+            r.stderr.contains(want),
+            "{extra:?}: expected `{want}` in:\n{}",
+            r.stderr
+        );
+        assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    }
+
     let r = warl(&args(&["plot", &dir]), tmp.path(), Duration::from_secs(30));
     assert!(r.status.success(), "plot failed:\n{}", r.stderr);
     eprintln!("plot: {:?}", r.wall);
