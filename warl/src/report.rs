@@ -223,3 +223,40 @@ fn smoothed_success(m: &[IterationMetrics], window: usize) -> Vec<(f64, f64)> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn it(iteration: u64, episodes: u64, success_rate: f32) -> IterationMetrics {
+        serde_json::from_value(serde_json::json!({
+            "iteration": iteration, "env_steps": 0, "episodes": episodes, "mean_reward": 0.0,
+            "mean_episode_return": 0.0, "success_rate": success_rate, "alpha": 1.0,
+            "phase": "joint_wrench", "cycle": 0, "zeta": 0.0, "wrench_active": true,
+            "policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0,
+            "learning_rate": 0.0, "grad_norm": 0.0, "collect_time_s": 0.0, "learn_time_s": 0.0,
+            "collect_steps_per_s": 0.0, "learn_steps_per_s": 0.0, "policy_lag_max": 0,
+            "dropped_batches": 0, "rejected_messages": 0, "non_finite_resets": 0, "actors": [],
+            "reward_terms": {}, "wall_time_s": 0.0
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn smoothed_success_weights_iterations_by_their_episodes() {
+        // 0 episodes (skipped), then 10 at 1.0, 30 at 0.0, 20 at 0.5; window of 2.
+        let m = [
+            it(0, 0, 0.0),
+            it(1, 10, 1.0),
+            it(2, 30, 0.0),
+            it(3, 20, 0.5),
+        ];
+        let s = smoothed_success(&m, 2);
+        let want = [(1.0, 1.0), (2.0, 10.0 / 40.0), (3.0, 10.0 / 50.0)];
+        assert_eq!(s.len(), want.len(), "{s:?}");
+        for ((x, y), (wx, wy)) in s.iter().zip(want) {
+            assert_eq!(*x, wx);
+            assert!((y - wy).abs() < 1e-9, "{s:?}");
+        }
+    }
+}
