@@ -109,8 +109,8 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
 }
 
-/// Writes weights, optimiser state and `latest.json` (atomically, so a crash mid-write
-/// leaves the previous checkpoint intact).
+/// Writes weights, optimiser state, `checkpoint_<iteration>.json` and `latest.json`
+/// (atomically, so a crash mid-write leaves the previous checkpoint intact).
 pub fn save_checkpoint(
     dir: &Path,
     ppo: &Ppo,
@@ -141,6 +141,10 @@ pub fn save_checkpoint(
     };
     let json =
         serde_json::to_vec_pretty(&meta).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
+    // The same record under the iteration's name, so that any checkpoint (not only the
+    // latest) can be evaluated with its own observation normaliser: `warl eval
+    // --checkpoint runs/R/checkpoints/checkpoint_000100.json`.
+    write_atomic(&ck.join(format!("checkpoint_{iteration:06}.json")), &json)?;
     let latest = ck.join("latest.json");
     write_atomic(&latest, &json)?;
     Ok(latest)

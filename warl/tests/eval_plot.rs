@@ -111,6 +111,34 @@ fn train_then_eval_and_plot() {
         a.extend_from_slice(extra);
         warl(&args(&a), tmp.path(), Duration::from_secs(50))
     };
+    // Every checkpoint carries its own record, so an older one can be evaluated exactly.
+    let ck3 = run_dir.join("checkpoints/checkpoint_000003.json");
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &ck3.display().to_string(),
+            "--task",
+            "reach",
+            "--robot",
+            "go2",
+            "--episodes",
+            "5",
+            "--envs",
+            "5",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(50),
+    );
+    assert!(
+        r.status.success(),
+        "eval of {} failed:\n{}",
+        ck3.display(),
+        r.stderr
+    );
+    let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(j["checkpoint_iteration"].as_u64(), Some(3), "{j}");
     // Sampled actions, as in training.
     let r = eval_with(&["--stochastic"]);
     assert!(
