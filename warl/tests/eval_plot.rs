@@ -42,11 +42,11 @@ fn train_then_eval_and_plot() {
     eprintln!("train: {:?}", r.wall);
 
     let dir = run_dir.display().to_string();
-    let r = warl(
-        &args(&[
+    let eval_with = |checkpoint: &str, extra: &[&str]| {
+        let mut a = vec![
             "eval",
             "--checkpoint",
-            &dir,
+            checkpoint,
             "--task",
             "reach",
             "--robot",
@@ -55,13 +55,12 @@ fn train_then_eval_and_plot() {
             "20",
             "--envs",
             "20",
-            "--alpha",
-            "0",
             "--json",
-        ]),
-        tmp.path(),
-        Duration::from_secs(50),
-    );
+        ];
+        a.extend_from_slice(extra);
+        warl(&args(&a), tmp.path(), Duration::from_secs(50))
+    };
+    let r = eval_with(&dir, &["--alpha", "0"]);
     assert!(r.status.success(), "eval failed:\n{}", r.stderr);
     eprintln!("eval: {:?}", r.wall);
     let j: serde_json::Value = serde_json::from_str(r.stdout.trim())
@@ -93,44 +92,9 @@ fn train_then_eval_and_plot() {
         "event file is empty"
     );
 
-    let eval_with = |extra: &[&str]| {
-        let mut a = vec![
-            "eval",
-            "--checkpoint",
-            &dir,
-            "--task",
-            "reach",
-            "--robot",
-            "go2",
-            "--episodes",
-            "20",
-            "--envs",
-            "20",
-            "--json",
-        ];
-        a.extend_from_slice(extra);
-        warl(&args(&a), tmp.path(), Duration::from_secs(50))
-    };
     // Every checkpoint carries its own record, so an older one can be evaluated exactly.
     let ck3 = run_dir.join("checkpoints/checkpoint_000003.json");
-    let r = warl(
-        &args(&[
-            "eval",
-            "--checkpoint",
-            &ck3.display().to_string(),
-            "--task",
-            "reach",
-            "--robot",
-            "go2",
-            "--episodes",
-            "5",
-            "--envs",
-            "5",
-            "--json",
-        ]),
-        tmp.path(),
-        Duration::from_secs(50),
-    );
+    let r = eval_with(&ck3.display().to_string(), &[]);
     assert!(
         r.status.success(),
         "eval of {} failed:\n{}",
@@ -140,7 +104,7 @@ fn train_then_eval_and_plot() {
     let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
     assert_eq!(j["checkpoint_iteration"].as_u64(), Some(3), "{j}");
     // Sampled actions, as in training.
-    let r = eval_with(&["--stochastic"]);
+    let r = eval_with(&dir, &["--stochastic"]);
     assert!(
         r.status.success(),
         "eval --stochastic failed:\n{}",
@@ -159,7 +123,7 @@ fn train_then_eval_and_plot() {
         ),
         (&["--replay", "1.5"][..], "--replay"),
     ] {
-        let r = eval_with(extra);
+        let r = eval_with(&dir, extra);
         assert!(!r.status.success(), "{extra:?} should fail");
         assert!(
             r.stderr.contains(want),
