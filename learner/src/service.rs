@@ -37,11 +37,72 @@ pub struct LearnerServiceConfig {
     /// Stop once this many iterations are done (counting those of a resumed run).
     pub max_iterations: u64,
     pub checkpoint_every: u64,
+    /// Which checkpoints survive the next save (default: all).
+    pub retention: Retention,
     /// After the first batch of a version arrives, wait at most this long for the rest.
     pub rollout_timeout: Duration,
     /// Batches more than this many versions old are dropped (and counted).
     pub max_policy_lag: u64,
     pub resume: bool,
+}
+
+/// Which checkpoints are kept: the newest `keep_last` and every iteration divisible by
+/// `keep_every` (0: none of those). Long runs otherwise fill the disk (11 MB a checkpoint of
+/// the default WARL network: a 2654-iteration run kept 1.1 GB).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Retention {
+    pub keep_last: u64,
+    pub keep_every: u64,
+}
+
+impl Default for Retention {
+    /// Keep everything.
+    fn default() -> Self {
+        Self {
+            keep_last: u64::MAX,
+            keep_every: 0,
+        }
+    }
+}
+
+/// Deletes the checkpoints of `dir` (a run directory) that `keep` does not retain; the newest
+/// is always kept. Returns the iterations removed.
+pub fn prune_checkpoints(dir: &Path, keep: Retention) -> crate::Result<Vec<u64>> {
+    let ck = dir.join("checkpoints");
+    let mut its: Vec<u64> = std::fs::read_dir(&ck)
+        .map_err(|e| io_err(&ck, e))?
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.strip_prefix("model_")?
+                .strip_suffix(".safetensors")?
+                .parse()
+                .ok()
+        })
+        .collect();
+    its.sort_unstable_by(|a, b| b.cmp(a));
+    let mut removed = Vec::new();
+    for (rank, &it) in its.iter().enumerate() {
+        let kept = (rank as u64) < keep.keep_last.max(1)
+            || (keep.keep_every > 0 && it % keep.keep_every == 0);
+        if kept {
+            continue;
+        }
+        for name in [
+            format!("model_{it:06}.safetensors"),
+            format!("optimizer_{it:06}.safetensors"),
+            format!("checkpoint_{it:06}.json"),
+        ] {
+            let p = ck.join(name);
+            match std::fs::remove_file(&p) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(io_err(&p, e)),
+            }
+        }
+        removed.push(it);
+    }
+    Ok(removed)
 }
 
 /// One line of `metrics.jsonl`.
@@ -529,6 +590,9 @@ pub async fn run_learner(
                 cfg.seed,
                 wall0 + started.elapsed().as_secs_f64(),
             )?;
+            if let Err(e) = prune_checkpoints(&cfg.run_dir, cfg.retention) {
+                warn!(error = %e, "old checkpoints not pruned");
+            }
         }
         if cstate.as_ref().is_some_and(|c| c.phase == Phase::Done) && cfg.dims.wrench_dim > 0 {
             info!(
@@ -549,5 +613,49 @@ fn phase_str(p: Phase) -> &'static str {
         Phase::JointWrench => "joint_wrench",
         Phase::Adaptation => "adaptation",
         Phase::Done => "done",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pruning_keeps_the_newest_and_every_nth_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        let ck = dir.path().join("checkpoints");
+        std::fs::create_dir_all(&ck).unwrap();
+        for it in (25..=300).step_by(25) {
+            for name in [
+                format!("model_{it:06}.safetensors"),
+                format!("optimizer_{it:06}.safetensors"),
+                format!("checkpoint_{it:06}.json"),
+            ] {
+                std::fs::write(ck.join(name), b"x").unwrap();
+            }
+        }
+        std::fs::write(ck.join("latest.json"), b"{}").unwrap();
+        let keep = Retention {
+            keep_last: 3,
+            keep_every: 100,
+        };
+        let mut removed = prune_checkpoints(dir.path(), keep).unwrap();
+        removed.sort_unstable();
+        assert_eq!(removed, vec![25, 50, 75, 125, 150, 175, 225]);
+        for it in [100u64, 200, 250, 275, 300] {
+            for name in [
+                format!("model_{it:06}.safetensors"),
+                format!("optimizer_{it:06}.safetensors"),
+                format!("checkpoint_{it:06}.json"),
+            ] {
+                assert!(ck.join(&name).exists(), "{name} was removed");
+            }
+        }
+        assert!(!ck.join("model_000225.safetensors").exists());
+        assert!(ck.join("latest.json").exists());
+        // Keeping everything removes nothing.
+        assert!(prune_checkpoints(dir.path(), Retention::default())
+            .unwrap()
+            .is_empty());
     }
 }

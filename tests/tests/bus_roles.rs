@@ -116,6 +116,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
             seed: 3,
             max_iterations: 3,
             checkpoint_every: 2,
+            retention: Default::default(),
             rollout_timeout: Duration::from_secs(5),
             max_policy_lag: 1,
             resume: false,

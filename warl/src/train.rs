@@ -25,6 +25,12 @@ pub struct RunParams {
     pub steps_per_iteration: usize,
     pub max_iterations: u64,
     pub checkpoint_every: u64,
+    /// Checkpoints kept: the newest `keep_checkpoints` and every iteration divisible by
+    /// `keep_checkpoint_every` (0: none of those); older ones are deleted after each save.
+    #[serde(default = "default_keep_checkpoints")]
+    pub keep_checkpoints: u64,
+    #[serde(default = "default_keep_checkpoint_every")]
+    pub keep_checkpoint_every: u64,
     pub seed: u64,
     pub actors: usize,
     pub envs_per_actor: usize,
@@ -33,6 +39,15 @@ pub struct RunParams {
     pub max_policy_lag: u64,
     pub curriculum_wait_s: f64,
     pub scale_delta_to_batch: bool,
+}
+
+// For configs (and run snapshots) written before these keys existed; the values are those of
+// configs/train/default.toml.
+fn default_keep_checkpoints() -> u64 {
+    5
+}
+fn default_keep_checkpoint_every() -> u64 {
+    500
 }
 
 /// `configs/train/*.toml`.
@@ -84,6 +99,9 @@ impl TrainConfig {
         }
         if r.checkpoint_every == 0 {
             bail!("run.checkpoint_every: must be at least 1");
+        }
+        if r.keep_checkpoints == 0 {
+            bail!("run.keep_checkpoints: must be at least 1 (the newest checkpoint is needed to resume)");
         }
         self.policy.validate().context("policy")?;
         self.ppo.validate().context("ppo")?;
@@ -266,6 +284,10 @@ impl Plan {
             seed: self.train.run.seed,
             max_iterations: self.train.run.max_iterations,
             checkpoint_every: self.train.run.checkpoint_every,
+            retention: warl_learner::service::Retention {
+                keep_last: self.train.run.keep_checkpoints,
+                keep_every: self.train.run.keep_checkpoint_every,
+            },
             rollout_timeout: Duration::from_secs_f64(self.train.run.rollout_timeout_s),
             max_policy_lag: self.train.run.max_policy_lag,
             resume,
