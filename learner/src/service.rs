@@ -604,6 +604,9 @@ pub async fn run_learner(
     }
     wall0 += started.elapsed().as_secs_f64();
     save_checkpoint(&cfg.run_dir, &ppo, &norm, iteration, cfg.seed, wall0)?;
+    if let Err(e) = prune_checkpoints(&cfg.run_dir, cfg.retention) {
+        warn!(error = %e, "old checkpoints not pruned");
+    }
     info!(iteration, "learner stopped; checkpoint written");
     Ok(report)
 }
