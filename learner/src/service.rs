@@ -65,6 +65,15 @@ impl Default for Retention {
     }
 }
 
+/// The files of the checkpoint at `iteration`: weights, optimiser state, its record.
+fn checkpoint_files(iteration: u64) -> [String; 3] {
+    [
+        format!("model_{iteration:06}.safetensors"),
+        format!("optimizer_{iteration:06}.safetensors"),
+        format!("checkpoint_{iteration:06}.json"),
+    ]
+}
+
 /// Deletes the checkpoints of `dir` (a run directory) that `keep` does not retain; the newest
 /// is always kept. Returns the iterations removed.
 pub fn prune_checkpoints(dir: &Path, keep: Retention) -> crate::Result<Vec<u64>> {
@@ -88,11 +97,7 @@ pub fn prune_checkpoints(dir: &Path, keep: Retention) -> crate::Result<Vec<u64>>
         if kept {
             continue;
         }
-        for name in [
-            format!("model_{it:06}.safetensors"),
-            format!("optimizer_{it:06}.safetensors"),
-            format!("checkpoint_{it:06}.json"),
-        ] {
+        for name in checkpoint_files(it) {
             let p = ck.join(name);
             match std::fs::remove_file(&p) {
                 Ok(()) => {}
@@ -106,7 +111,7 @@ pub fn prune_checkpoints(dir: &Path, keep: Retention) -> crate::Result<Vec<u64>>
 }
 
 /// One line of `metrics.jsonl`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct IterationMetrics {
     pub iteration: u64,
     pub env_steps: u64,
@@ -182,8 +187,7 @@ pub fn save_checkpoint(
 ) -> crate::Result<PathBuf> {
     let ck = dir.join("checkpoints");
     std::fs::create_dir_all(&ck).map_err(|e| io_err(&ck, e))?;
-    let weights_file = format!("model_{iteration:06}.safetensors");
-    let optimizer_file = format!("optimizer_{iteration:06}.safetensors");
+    let [weights_file, optimizer_file, record_file] = checkpoint_files(iteration);
     write_atomic(
         &ck.join(&weights_file),
         &ppo.model().to_safetensors_bytes()?,
@@ -205,7 +209,7 @@ pub fn save_checkpoint(
     // The same record under the iteration's name, so that any checkpoint (not only the
     // latest) can be evaluated with its own observation normaliser: `warl eval
     // --checkpoint runs/R/checkpoints/checkpoint_000100.json`.
-    write_atomic(&ck.join(format!("checkpoint_{iteration:06}.json")), &json)?;
+    write_atomic(&ck.join(record_file), &json)?;
     let latest = ck.join("latest.json");
     write_atomic(&latest, &json)?;
     Ok(latest)
@@ -582,17 +586,13 @@ pub async fn run_learner(
         report.iterations += 1;
         report.last = Some(m);
         if iteration % cfg.checkpoint_every.max(1) == 0 {
-            save_checkpoint(
-                &cfg.run_dir,
+            checkpoint(
+                &cfg,
                 &ppo,
                 &norm,
                 iteration,
-                cfg.seed,
                 wall0 + started.elapsed().as_secs_f64(),
             )?;
-            if let Err(e) = prune_checkpoints(&cfg.run_dir, cfg.retention) {
-                warn!(error = %e, "old checkpoints not pruned");
-            }
         }
         if cstate.as_ref().is_some_and(|c| c.phase == Phase::Done) && cfg.dims.wrench_dim > 0 {
             info!(
@@ -603,12 +603,25 @@ pub async fn run_learner(
         }
     }
     wall0 += started.elapsed().as_secs_f64();
-    save_checkpoint(&cfg.run_dir, &ppo, &norm, iteration, cfg.seed, wall0)?;
+    checkpoint(&cfg, &ppo, &norm, iteration, wall0)?;
+    info!(iteration, "learner stopped; checkpoint written");
+    Ok(report)
+}
+
+/// Saves the learner's checkpoint, then drops those the run's retention does not keep (a
+/// failed prune is logged: it must not stop training).
+fn checkpoint(
+    cfg: &LearnerServiceConfig,
+    ppo: &Ppo,
+    norm: &ObsNormalizer,
+    iteration: u64,
+    wall: f64,
+) -> crate::Result<()> {
+    save_checkpoint(&cfg.run_dir, ppo, norm, iteration, cfg.seed, wall)?;
     if let Err(e) = prune_checkpoints(&cfg.run_dir, cfg.retention) {
         warn!(error = %e, "old checkpoints not pruned");
     }
-    info!(iteration, "learner stopped; checkpoint written");
-    Ok(report)
+    Ok(())
 }
 
 fn phase_str(p: Phase) -> &'static str {
@@ -629,11 +642,7 @@ mod tests {
         let ck = dir.path().join("checkpoints");
         std::fs::create_dir_all(&ck).unwrap();
         for it in (25..=300).step_by(25) {
-            for name in [
-                format!("model_{it:06}.safetensors"),
-                format!("optimizer_{it:06}.safetensors"),
-                format!("checkpoint_{it:06}.json"),
-            ] {
+            for name in checkpoint_files(it) {
                 std::fs::write(ck.join(name), b"x").unwrap();
             }
         }
@@ -646,11 +655,7 @@ mod tests {
         removed.sort_unstable();
         assert_eq!(removed, vec![25, 50, 75, 125, 150, 175, 225]);
         for it in [100u64, 200, 250, 275, 300] {
-            for name in [
-                format!("model_{it:06}.safetensors"),
-                format!("optimizer_{it:06}.safetensors"),
-                format!("checkpoint_{it:06}.json"),
-            ] {
+            for name in checkpoint_files(it) {
                 assert!(ck.join(&name).exists(), "{name} was removed");
             }
         }

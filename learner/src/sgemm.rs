@@ -116,6 +116,7 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: *mut f32, m: usize, n: usi
             for kk in 0..kc {
                 let dst = &mut panel[kk * NR..kk * NR + NR];
                 if b.cs == 1 && w == NR {
+                    // Two vector moves: `copy_from_slice` of 128 bytes is a memmove call.
                     use std::arch::x86_64::*;
                     let s = &b.data[b.off + (pc + kk) * b.rs + j0..][..NR];
                     _mm512_storeu_ps(dst.as_mut_ptr(), _mm512_loadu_ps(s.as_ptr()));
@@ -123,16 +124,17 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: *mut f32, m: usize, n: usi
                         dst.as_mut_ptr().add(16),
                         _mm512_loadu_ps(s.as_ptr().add(16)),
                     );
-                } else if b.cs == 1 {
+                    continue;
+                }
+                if b.cs == 1 {
                     let s = b.off + (pc + kk) * b.rs + j0;
                     dst[..w].copy_from_slice(&b.data[s..s + w]);
-                    dst[w..].iter_mut().for_each(|d| *d = 0.0);
                 } else {
                     for (jj, d) in dst[..w].iter_mut().enumerate() {
                         *d = b.at(pc + kk, j0 + jj);
                     }
-                    dst[w..].iter_mut().for_each(|d| *d = 0.0);
                 }
+                dst[w..].iter_mut().for_each(|d| *d = 0.0);
             }
         }
         let mut ic = 0;
@@ -187,9 +189,8 @@ unsafe fn sgemm_avx512(a: &View<'_>, b: &View<'_>, c: *mut f32, m: usize, n: usi
 
 /// C[i0.., j0..] (+)= A (MR x kc) * Bpanel (kc x NR); only `h x w` is written.
 ///
-/// A's element (r, kk) is at `ap + r * lda + kk` when `ROWS` (row-major A read in place:
-/// twelve row streams), else at `ap + kk * lda + r` (a packed panel, `lda = MR`, or a
-/// column-major A read in place).
+/// A's element (r, kk) is at `ap + r * lda + kk` when `ROWS` (row-major A read in place),
+/// else at `ap + kk * lda + r` (a packed panel, `lda = MR`, or a column-major A in place).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
@@ -208,27 +209,17 @@ unsafe fn kernel<const ROWS: bool>(
 ) {
     use std::arch::x86_64::*;
     let mut acc = [_mm512_setzero_ps(); 2 * MR];
-    if ROWS {
-        let rows: [*const f32; MR] = std::array::from_fn(|r| ap.add(r * lda));
-        for kk in 0..kc {
-            let b0 = _mm512_loadu_ps(bp.add(kk * NR));
-            let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
-            for r in 0..MR {
-                let av = _mm512_set1_ps(*rows[r].add(kk));
-                acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
-                acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
-            }
-        }
-    } else {
-        for kk in 0..kc {
-            let b0 = _mm512_loadu_ps(bp.add(kk * NR));
-            let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
-            let arow = ap.add(kk * lda);
-            for r in 0..MR {
-                let av = _mm512_set1_ps(*arow.add(r));
-                acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
-                acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
-            }
+    // Element (r, kk) at rows[r] + kk * step: twelve row streams for a row-major A, one
+    // pointer with constant offsets r otherwise (the compiler folds either into addressing).
+    let rows: [*const f32; MR] = std::array::from_fn(|r| ap.add(if ROWS { r * lda } else { r }));
+    let step = if ROWS { 1 } else { lda };
+    for kk in 0..kc {
+        let b0 = _mm512_loadu_ps(bp.add(kk * NR));
+        let b1 = _mm512_loadu_ps(bp.add(kk * NR + 16));
+        for r in 0..MR {
+            let av = _mm512_set1_ps(*rows[r].add(kk * step));
+            acc[2 * r] = _mm512_fmadd_ps(av, b0, acc[2 * r]);
+            acc[2 * r + 1] = _mm512_fmadd_ps(av, b1, acc[2 * r + 1]);
         }
     }
     let m0: __mmask16 = if w >= 16 {

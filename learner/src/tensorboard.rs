@@ -241,17 +241,19 @@ mod tests {
     #[test]
     fn writer_files_hold_valid_records_with_every_tag() {
         let dir = tempfile::tempdir().unwrap();
-        let m: IterationMetrics = serde_json::from_value(serde_json::json!({
-            "iteration": 3, "env_steps": 10, "episodes": 2, "mean_reward": 0.5,
-            "mean_episode_return": 1.0, "success_rate": 0.25, "alpha": 0.8, "phase": "adaptation",
-            "cycle": 1, "zeta": 0.4, "wrench_active": false, "policy_loss": -0.01,
-            "value_loss": 0.02, "entropy": 17.0, "kl": 0.01, "learning_rate": 1e-3,
-            "grad_norm": 0.9, "collect_time_s": 0.5, "learn_time_s": 0.6,
-            "collect_steps_per_s": 1.0e4, "learn_steps_per_s": 9.0e3, "policy_lag_max": 0,
-            "dropped_batches": 0, "rejected_messages": 0, "non_finite_resets": 0,
-            "actors": ["a"], "reward_terms": {"collision": -0.002}, "wall_time_s": 1.0
-        }))
-        .unwrap();
+        let m = IterationMetrics {
+            iteration: 3,
+            episodes: 2,
+            mean_reward: 0.5,
+            success_rate: 0.25,
+            alpha: 0.8,
+            cycle: 1,
+            zeta: 0.4,
+            value_loss: 0.02,
+            entropy: 17.0,
+            reward_terms: [("collision".to_string(), -0.002)].into(),
+            ..Default::default()
+        };
         let mut w = EventWriter::create(&dir.path().join("tb")).unwrap();
         w.write_iteration(&m).unwrap();
         let path = w.path().to_path_buf();

@@ -229,17 +229,12 @@ mod tests {
     use super::*;
 
     fn it(iteration: u64, episodes: u64, success_rate: f32) -> IterationMetrics {
-        serde_json::from_value(serde_json::json!({
-            "iteration": iteration, "env_steps": 0, "episodes": episodes, "mean_reward": 0.0,
-            "mean_episode_return": 0.0, "success_rate": success_rate, "alpha": 1.0,
-            "phase": "joint_wrench", "cycle": 0, "zeta": 0.0, "wrench_active": true,
-            "policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0,
-            "learning_rate": 0.0, "grad_norm": 0.0, "collect_time_s": 0.0, "learn_time_s": 0.0,
-            "collect_steps_per_s": 0.0, "learn_steps_per_s": 0.0, "policy_lag_max": 0,
-            "dropped_batches": 0, "rejected_messages": 0, "non_finite_resets": 0, "actors": [],
-            "reward_terms": {}, "wall_time_s": 0.0
-        }))
-        .unwrap()
+        IterationMetrics {
+            iteration,
+            episodes,
+            success_rate,
+            ..Default::default()
+        }
     }
 
     #[test]
