@@ -106,6 +106,7 @@ fn run(cfg: &BenchConfig) -> Result<BenchReport> {
         actor_hidden: cfg.hidden.clone(),
         critic_hidden: cfg.hidden.clone(),
         init_noise_std: 1.0,
+        max_noise_std: None,
     };
     let model = ActorCritic::new(
         cfg.obs_dim,

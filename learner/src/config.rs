@@ -15,6 +15,12 @@ pub struct PolicyConfig {
     pub critic_hidden: Vec<usize>,
     /// Initial action standard deviation; stored as log-std = ln(init_noise_std).
     pub init_noise_std: f32,
+    /// Upper bound on every action std (pi_j and pi_w), enforced after each optimiser step.
+    /// Why: when the reward gives PPO no consistent signal, Adam turns the constant entropy
+    /// gradient into steps of ~lr on the log-std, so the noise only grows (HurdleJump:
+    /// std 1.0 -> 1.7 over 1800 iterations) and a curriculum that must recover gets noisier
+    /// instead. `None` (the rsl_rl behaviour) leaves the std unbounded.
+    pub max_noise_std: Option<f32>,
 }
 
 impl Default for PolicyConfig {
@@ -23,6 +29,7 @@ impl Default for PolicyConfig {
             actor_hidden: vec![512, 256, 128],
             critic_hidden: vec![512, 256, 128],
             init_noise_std: 1.0,
+            max_noise_std: None,
         }
     }
 }
@@ -37,6 +44,14 @@ impl PolicyConfig {
                 "init_noise_std",
                 format!("must be finite and > 0, got {}", self.init_noise_std),
             ));
+        }
+        if let Some(m) = self.max_noise_std {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(invalid(
+                    "max_noise_std",
+                    format!("must be finite and > 0, got {m}"),
+                ));
+            }
         }
         Ok(())
     }
@@ -205,5 +220,14 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("critic_hidden"));
+        let p = PolicyConfig {
+            max_noise_std: Some(0.0),
+            ..Default::default()
+        };
+        let e = p.validate().unwrap_err().to_string();
+        assert!(e.contains("max_noise_std"), "{e}");
+        // Old snapshots without the field load unbounded.
+        let old: PolicyConfig = serde_json::from_str(r#"{"init_noise_std": 1.0}"#).unwrap();
+        assert_eq!(old.max_noise_std, None);
     }
 }

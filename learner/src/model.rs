@@ -206,6 +206,23 @@ impl ActorCritic {
         Ok(self.joint_log_std.as_tensor().to_vec1()?)
     }
 
+    /// Clamp both log-stds to `ln(max_noise_std)` (no-op when the config sets none); the
+    /// learner calls this after every optimiser step (see [`PolicyConfig::max_noise_std`]).
+    pub fn clamp_noise_std(&self) -> Result<()> {
+        let Some(max) = self.config.max_noise_std else {
+            return Ok(());
+        };
+        let max_log_std = max.ln();
+        for var in std::iter::once(&self.joint_log_std).chain(self.wrench_log_std.as_ref()) {
+            let v: Vec<f32> = var.as_tensor().to_vec1()?;
+            if v.iter().any(|&x| x > max_log_std) {
+                let clamped: Vec<f32> = v.iter().map(|&x| x.min(max_log_std)).collect();
+                var.set(&Tensor::from_vec(clamped, var.shape(), var.device())?)?;
+            }
+        }
+        Ok(())
+    }
+
     /// Current wrench log-std `[7]`, if the model has pi_w.
     pub fn wrench_log_std(&self) -> Result<Option<Vec<f32>>> {
         match &self.wrench_log_std {
@@ -427,6 +444,7 @@ mod tests {
             actor_hidden: vec![16, 8],
             critic_hidden: vec![12],
             init_noise_std: 0.5,
+            max_noise_std: None,
         };
         ActorCritic::new(5, 3, wrench, 5, &cfg, 7).unwrap()
     }
@@ -520,6 +538,7 @@ mod tests {
             actor_hidden: vec![16, 9],
             critic_hidden: vec![12],
             init_noise_std: 0.5,
+            max_noise_std: None,
         };
         let other = ActorCritic::new(5, 3, 7, 5, &cfg, 7).unwrap();
         let before = b.flat_weights().unwrap();

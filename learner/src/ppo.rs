@@ -530,6 +530,7 @@ impl Ppo {
         let params = self.trainable(mb.wrench_active);
         debug_assert!(params.iter().map(|(n, _)| n).eq(g.names.iter()));
         self.optimizer.step(&params, &grads)?;
+        self.model.clamp_noise_std()?;
         Ok(stats)
     }
 
@@ -757,6 +758,7 @@ mod tests {
             actor_hidden: vec![24, 16],
             critic_hidden: vec![20, 12],
             init_noise_std: 0.8,
+            max_noise_std: None,
         };
         ActorCritic::new(6, 3, wrench, critic_obs_dim, &cfg, seed).unwrap()
     }
@@ -889,6 +891,45 @@ mod tests {
     }
 
     #[test]
+    fn max_noise_std_bounds_both_policies() {
+        // A large entropy bonus drives every log-std up; the bound must stop it at ln(0.9)
+        // (init 0.8), for pi_j and pi_w alike, and only when configured.
+        let cfg = PpoConfig {
+            entropy_coef: 10.0,
+            schedule: Schedule::Fixed,
+            learning_rate: 1e-2,
+            ..Default::default()
+        };
+        let run = |max: Option<f32>| {
+            let policy = PolicyConfig {
+                actor_hidden: vec![24, 16],
+                critic_hidden: vec![20, 12],
+                init_noise_std: 0.8,
+                max_noise_std: max,
+            };
+            let model = ActorCritic::new(6, 3, 7, 6, &policy, 5).unwrap();
+            let mut ppo = Ppo::new(model, cfg.clone()).unwrap();
+            for k in 0..3 {
+                let s = rollout(ppo.model(), 8, 16, true, 20 + k);
+                ppo.update(&s, &mut ChaCha8Rng::seed_from_u64(k)).unwrap();
+            }
+            let m = ppo.model();
+            let mut all = m.joint_log_std().unwrap();
+            all.extend(m.wrench_log_std().unwrap().unwrap());
+            all
+        };
+        let bound = 0.9f32.ln();
+        let bounded = run(Some(0.9));
+        assert!(bounded.iter().all(|&x| x <= bound + 1e-6), "{bounded:?}");
+        assert!(
+            bounded.iter().all(|&x| x > 0.8f32.ln()),
+            "entropy did not push: {bounded:?}"
+        );
+        let free = run(None);
+        assert!(free.iter().all(|&x| x > bound + 0.05), "{free:?}");
+    }
+
+    #[test]
     fn optimizer_state_round_trip() {
         let cfg = PpoConfig {
             num_learning_epochs: 1,
@@ -943,6 +984,7 @@ mod tests {
             actor_hidden: vec![32, 32],
             critic_hidden: vec![32, 32],
             init_noise_std: 1.0,
+            max_noise_std: None,
         };
         let model = ActorCritic::new(1, 1, 0, 1, &cfg, 0).unwrap();
         let mut ppo = Ppo::new(model, PpoConfig::default()).unwrap();

@@ -111,6 +111,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
                 actor_hidden: vec![64, 64],
                 critic_hidden: vec![64, 64],
                 init_noise_std: 1.0,
+                max_noise_std: None,
             },
             ppo: PpoConfig::default(),
             seed: 3,
