@@ -237,6 +237,14 @@ pub struct CurriculumConfig {
     /// Not in the paper: a phase cannot converge before this many episodes ended in it
     /// (guards against `zeta >= gamma` from a handful of lucky episodes).
     pub min_phase_episodes: u64,
+    /// Not in the paper: a Joint+Wrench phase (of a mode that replays W_saved) cannot
+    /// converge before W_saved has been updated this many times in it. With 4096 robots
+    /// (~983 episodes per iteration) the paper blends ~10 medians per iteration, so W_saved
+    /// at any switch is made of the converged policy's wrenches; with 256 robots ~0.6 per
+    /// iteration are, and a phase that converges within 40 iterations would hand the
+    /// adaptation a W_saved mostly made of earlier, different policies. 20 updates replace
+    /// 1 - eta^20 (88 % at eta 0.9) of what came before. 0 is the paper's rule.
+    pub min_saved_updates: u64,
 }
 
 impl Default for CurriculumConfig {
@@ -254,6 +262,7 @@ impl Default for CurriculumConfig {
             delta_zeta_unit: DeltaZetaUnit::PerEpisode,
             max_phase_iterations: Some(400),
             min_phase_episodes: 200,
+            min_saved_updates: 0,
         }
     }
 }

@@ -298,7 +298,8 @@ impl SwitchingCurriculum {
 
     /// Ends one learning iteration: computes delta_zeta and applies the switch rule of
     /// Algorithm 1 (lines 4 and 13: a phase ends when `zeta >= gamma` and
-    /// `|delta_zeta| <= delta`, here also requiring `min_phase_episodes`), or the cap.
+    /// `|delta_zeta| <= delta`, here also requiring `min_phase_episodes` and, for a
+    /// Joint+Wrench phase, `min_saved_updates`), or the cap.
     pub fn end_iteration(&mut self) -> Option<Transition> {
         let s = &mut self.s;
         s.iteration = s.iteration.saturating_add(1);
@@ -310,11 +311,20 @@ impl SwitchingCurriculum {
             return None;
         }
         let zeta = s.zeta_tracker.zeta(s.config.zeta);
+        let saved_updates_in_phase = s.buffer.saved().version.saturating_sub(
+            s.last_transition
+                .as_ref()
+                .map_or(0, |t| t.saved_wrench_version),
+        );
+        let saved_ready = s.phase != Phase::JointWrench
+            || !s.config.mode.uses_adaptation()
+            || saved_updates_in_phase >= s.config.min_saved_updates;
         let converged = match (zeta, s.delta_zeta) {
             (Some(z), Some(dz)) => {
                 z >= s.config.gamma
                     && dz.abs() <= s.config.delta
                     && s.zeta_tracker.episodes() >= s.config.min_phase_episodes
+                    && saved_ready
             }
             _ => false,
         };

@@ -44,6 +44,35 @@ fn run_to_done(cur: &mut SwitchingCurriculum, wrench: Option<&[Wrench]>) -> Vec<
 }
 
 #[test]
+fn joint_wrench_waits_for_min_saved_updates() {
+    // n_succ 10 and 10 successful episodes per iteration: one W_saved update per iteration.
+    // Without the guard a phase converges at its 2nd iteration; with min_saved_updates 4 a
+    // Joint+Wrench phase needs 4 updates of its own, the adaptation phase is unaffected.
+    let w = vec![[1.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let run = |min_saved_updates: u64| {
+        let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+            n_succ: 10,
+            min_saved_updates,
+            ..fast(Mode::Warl)
+        })
+        .unwrap();
+        let mut switches = Vec::new();
+        for n in 1..=30u64 {
+            if let Some(t) = iteration(&mut cur, 10, 10, Some(&w)) {
+                switches.push((n, t.from, t.saved_wrench_version));
+            }
+            if switches.len() == 3 {
+                break;
+            }
+        }
+        switches
+    };
+    use Phase::{Adaptation as A, JointWrench as J};
+    assert_eq!(run(0), vec![(2, J, 2), (4, A, 2), (6, J, 4)]);
+    assert_eq!(run(4), vec![(4, J, 4), (6, A, 4), (10, J, 8)]);
+}
+
+#[test]
 fn ramp_switches_at_the_computed_iteration() {
     // Success rates per iteration 0.2, 0.4, 0.6, 0.8, then 1.0: after n >= 4 iterations
     // zeta_n = 1 - 2/n and delta_zeta_n = 2 / (n (n - 1)).

@@ -76,6 +76,14 @@ pub fn locate(p: &Path) -> PathBuf {
 }
 
 pub fn load(p: &Path) -> Result<(ActorCritic, ObsNormalizer, CheckpointMeta)> {
+    if !p.exists() {
+        // Say what was asked for, not the `checkpoints/latest.json` guess below it (older
+        // checkpoints are pruned: `[run] keep_checkpoints`).
+        anyhow::bail!(
+            "--checkpoint: {} does not exist (a run directory, its checkpoints/ directory, or a checkpoint .json)",
+            p.display()
+        );
+    }
     let latest = locate(p);
     let meta: CheckpointMeta = serde_json::from_slice(
         &std::fs::read(&latest)

@@ -132,6 +132,15 @@ fn train_then_eval_and_plot() {
         );
         assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     }
+    // A pruned (or mistyped) checkpoint file is named as such, not as a guessed latest.json.
+    let gone = run_dir.join("checkpoints/checkpoint_999999.json");
+    let r = eval_with(&gone.display().to_string(), &[]);
+    assert!(!r.status.success());
+    assert!(
+        r.stderr.contains("checkpoint_999999.json does not exist"),
+        "{}",
+        r.stderr
+    );
 
     let r = warl(&args(&["plot", &dir]), tmp.path(), Duration::from_secs(30));
     assert!(r.status.success(), "plot failed:\n{}", r.stderr);
