@@ -122,6 +122,16 @@ impl BusConfig {
             // `@/**` queries) see what the router actually bound.
             set("adminspace/enabled", "true".into())?;
         }
+        if self.config_file.is_none() {
+            // Zenoh closes a transport when a Block message (rollouts, weights) waits 5 s for
+            // a free batch. On a loaded 2-core machine a resumed `warl train` hit that and
+            // lost the weights of a version, so the roles waited forever; wait 60 s instead.
+            // A config file keeps its own value.
+            set(
+                "transport/link/tx/queue/congestion_control/block/wait_before_close",
+                BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
+            )?;
+        }
         if self.mode == Mode::Client {
             // Zenoh's client defaults (timeout 0, exit on failure) make a
             // client started before its router fail; wait for it instead.
@@ -131,6 +141,9 @@ impl BusConfig {
         Ok(config)
     }
 }
+
+/// How long a blocking publication may wait for the link before Zenoh gives it up (us).
+pub const BLOCK_WAIT_BEFORE_CLOSE_US: u64 = 60_000_000;
 
 fn json_string(s: &str) -> String {
     serde_json::Value::from(s).to_string()
@@ -210,6 +223,10 @@ mod tests {
         assert_eq!(get("connect/exit_on_failure"), "false");
         assert_eq!(get("connect/timeout_ms"), "-1");
         assert_eq!(get("scouting/multicast/enabled"), "false");
+        assert_eq!(
+            get("transport/link/tx/queue/congestion_control/block/wait_before_close"),
+            BLOCK_WAIT_BEFORE_CLOSE_US.to_string()
+        );
     }
 
     #[test]
