@@ -214,11 +214,7 @@ impl ActorCritic {
         };
         let max_log_std = max.ln();
         for var in std::iter::once(&self.joint_log_std).chain(self.wrench_log_std.as_ref()) {
-            let v: Vec<f32> = var.as_tensor().to_vec1()?;
-            if v.iter().any(|&x| x > max_log_std) {
-                let clamped: Vec<f32> = v.iter().map(|&x| x.min(max_log_std)).collect();
-                var.set(&Tensor::from_vec(clamped, var.shape(), var.device())?)?;
-            }
+            var.set(&var.as_tensor().minimum(max_log_std)?)?;
         }
         Ok(())
     }
