@@ -148,7 +148,8 @@ pub async fn run_actor(
     info!(actor = %cfg.id, envs = cfg.envs, obs_dim = env.obs_dim(), "actor ready");
 
     let mut report = ActorReport::default();
-    let mut last_version: Option<u64> = None;
+    // (version, attempt) of the last policy acted on.
+    let mut last_version: Option<(u64, u32)> = None;
     let mut state: Option<CurriculumState> = None;
     let mut saved: Arc<Vec<[f32; 6]>> = Arc::new(Vec::new());
     let mut saved_version = 0u64;
@@ -182,7 +183,7 @@ pub async fn run_actor(
                 info!(actor = %cfg.id, "learner restarted: acting on the version it publishes");
             }
         }
-        if last_version.is_some_and(|v| up.version <= v) {
+        if !acts_on(last_version, up.version, up.attempt) {
             continue;
         }
         let version = up.version;
@@ -248,7 +249,7 @@ pub async fn run_actor(
                 &task_name,
             )
         })?;
-        last_version = Some(version);
+        last_version = Some((version, up.attempt));
 
         // 4. Publish.
         report.env_steps += (batch.num_steps * batch.num_envs) as u64;
@@ -259,6 +260,16 @@ pub async fn run_actor(
     }
     info!(actor = %cfg.id, iterations = report.iterations, "actor stopping");
     Ok(report)
+}
+
+/// Whether a policy update is acted on, given the (version, attempt) used last: a newer
+/// version, or the same version republished (a higher attempt: the learner got no batch of
+/// it, so ours was lost or never made). A duplicate or an older version is ignored.
+pub fn acts_on(last: Option<(u64, u32)>, version: u64, attempt: u32) -> bool {
+    match last {
+        None => true,
+        Some((v, a)) => version > v || (version == v && attempt > a),
+    }
 }
 
 fn load_policy(up: &PolicyUpdate, env: &VecEnv) -> Result<(ActorCritic, ObsNormalizer)> {
@@ -432,4 +443,28 @@ pub fn collect(
         .map(|(k, v)| (k.to_string(), v as f32))
         .collect();
     Ok((b, eb))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::acts_on;
+
+    #[test]
+    fn acts_on_new_versions_and_republished_attempts_only() {
+        assert!(acts_on(None, 0, 0));
+        assert!(acts_on(Some((3, 0)), 4, 0));
+        assert!(
+            !acts_on(Some((3, 0)), 3, 0),
+            "a duplicate of the version used"
+        );
+        assert!(
+            !acts_on(Some((3, 1)), 2, 5),
+            "an older version, whatever its attempt"
+        );
+        assert!(
+            acts_on(Some((3, 0)), 3, 1),
+            "the learner republished: our batch was lost"
+        );
+        assert!(!acts_on(Some((3, 2)), 3, 1));
+    }
 }

@@ -245,6 +245,15 @@ pub struct CurriculumConfig {
     /// adaptation a W_saved mostly made of earlier, different policies. 20 updates replace
     /// 1 - eta^20 (88 % at eta 0.9) of what came before. 0 is the paper's rule.
     pub min_saved_updates: u64,
+    /// Not in the paper: an adaptation phase starts replaying `1.0 * W_saved` instead of
+    /// `sigma * W_saved` and lowers the scale by `(1 - sigma) / replay_ramp_iterations` at
+    /// each iteration that ends with `zeta >= gamma`, down to sigma; the phase cannot
+    /// converge before the scale is sigma. Why: the replay is brittle (a HurdleJump policy
+    /// that succeeds with all of W_saved fails with 90 % of it), so the paper's step to
+    /// sigma drops success to ~0 at the start of every adaptation, and at alpha ~0.04 the
+    /// policy stopped trying to jump (the collision penalty wins) instead of recovering.
+    /// 0 is the paper's rule (replay sigma * W_saved from the first step).
+    pub replay_ramp_iterations: u64,
 }
 
 impl Default for CurriculumConfig {
@@ -263,6 +272,7 @@ impl Default for CurriculumConfig {
             max_phase_iterations: Some(400),
             min_phase_episodes: 200,
             min_saved_updates: 0,
+            replay_ramp_iterations: 0,
         }
     }
 }

@@ -64,7 +64,7 @@ pub fn state_message(run: &str, c: &SwitchingCurriculum, version: u64) -> Curric
         saved_wrench_len: s.saved_wrench_len as u32,
         cap_fired: s.cap_fired,
         mode: s.mode.to_string(),
-        replay_scale: c.config().sigma as f32,
+        replay_scale: c.replay_scale() as f32,
     }
 }
 

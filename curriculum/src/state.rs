@@ -70,12 +70,13 @@ pub enum WrenchSource {
         /// Current alpha.
         alpha: f64,
     },
-    /// `scale * W_saved(t)`, `scale = sigma` (Algorithm 1 line 16): the saved sequences hold
+    /// `scale * W_saved(t)`, `scale = sigma` (Algorithm 1 line 16; with
+    /// `replay_ramp_iterations` it ramps from 1 down to sigma): the saved sequences hold
     /// the wrench actually applied at the previous alpha, so after `alpha <- sigma alpha`
     /// this is the raw wrench times the new alpha. t is the policy step in the episode;
     /// `W_saved(t)` is zero beyond its length.
     Replay {
-        /// sigma.
+        /// sigma (or the ramp's current value).
         scale: f64,
     },
     /// No wrench (curriculum done, or Baseline).
@@ -192,6 +193,11 @@ pub struct CurriculumSnapshot {
     cap_fires: u64,
     last_transition: Option<Transition>,
     buffer: WrenchBuffer,
+    /// Scale of the replayed W_saved in the adaptation phase: sigma, or on its way down
+    /// from 1 to sigma with `replay_ramp_iterations` ([`CurriculumConfig`]). Absent in
+    /// files written before the ramp existed (read as sigma).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    replay_scale: Option<f64>,
 }
 
 /// Algorithm 1 as a state machine, plus the saved-wrench buffer of Sec. III-D.
@@ -242,6 +248,7 @@ impl SwitchingCurriculum {
                 cap_fires: 0,
                 last_transition: None,
                 buffer: WrenchBuffer::new(),
+                replay_scale: None,
             },
         })
     }
@@ -319,15 +326,25 @@ impl SwitchingCurriculum {
         let saved_ready = s.phase != Phase::JointWrench
             || !s.config.mode.uses_adaptation()
             || saved_updates_in_phase >= s.config.min_saved_updates;
+        let sigma = s.config.sigma;
+        let ramp_done = s.phase != Phase::Adaptation || s.replay_scale.is_none_or(|k| k <= sigma);
         let converged = match (zeta, s.delta_zeta) {
             (Some(z), Some(dz)) => {
                 z >= s.config.gamma
                     && dz.abs() <= s.config.delta
                     && s.zeta_tracker.episodes() >= s.config.min_phase_episodes
                     && saved_ready
+                    && ramp_done
             }
             _ => false,
         };
+        // The replay ramp moves only while the policy keeps up with it (zeta >= gamma).
+        if s.phase == Phase::Adaptation && !ramp_done && zeta.is_some_and(|z| z >= s.config.gamma) {
+            let step = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
+            let k = s.replay_scale.unwrap_or(sigma) - step;
+            // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
+            s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+        }
         let capped = s
             .config
             .max_phase_iterations
@@ -413,6 +430,8 @@ impl SwitchingCurriculum {
             );
         }
         s.phase = to;
+        s.replay_scale =
+            (to == Phase::Adaptation && s.config.replay_ramp_iterations > 0).then_some(1.0);
         s.phase_iterations = 0;
         s.phase_serial += 1;
         s.zeta_tracker = ZetaTracker::default();
@@ -428,7 +447,7 @@ impl SwitchingCurriculum {
                 alpha: self.s.alpha,
             },
             Phase::Adaptation => WrenchSource::Replay {
-                scale: self.s.config.sigma,
+                scale: self.replay_scale(),
             },
             Phase::Done => WrenchSource::None,
         }
@@ -446,6 +465,12 @@ impl SwitchingCurriculum {
             WrenchSource::Replay { scale: k } => scale(&self.s.buffer.saved().at(t), k),
             WrenchSource::None => ZERO_WRENCH,
         }
+    }
+
+    /// Scale of the replayed W_saved now: sigma (Algorithm 1 line 16), or between 1 and
+    /// sigma while an adaptation phase ramps down (`replay_ramp_iterations`).
+    pub fn replay_scale(&self) -> f64 {
+        self.s.replay_scale.unwrap_or(self.s.config.sigma)
     }
 
     /// Whether pi_w is trained now (Joint+Wrench only; frozen in adaptation, line 11).
@@ -627,6 +652,17 @@ fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
                     s.phase.as_str(),
                     c.mode.as_str(),
                     s.alpha
+                ),
+            ));
+        }
+    }
+    if let Some(k) = s.replay_scale {
+        if s.phase != Phase::Adaptation || !(k.is_finite() && k >= s.config.sigma && k <= 1.0) {
+            return Err(state_err(
+                "replay_scale",
+                format!(
+                    "{k} needs phase adaptation and a value in [sigma, 1] = [{}, 1]",
+                    s.config.sigma
                 ),
             ));
         }

@@ -73,6 +73,77 @@ fn joint_wrench_waits_for_min_saved_updates() {
 }
 
 #[test]
+fn replay_ramp_descends_from_one_to_sigma_while_zeta_holds() {
+    // replay_ramp_iterations 4: the adaptation replays 1.0, 0.95, 0.9, 0.85, then sigma 0.8
+    // (one step per iteration that ends with zeta >= gamma); it cannot converge before the
+    // scale is sigma, it holds while zeta < gamma, and 0 is the paper's constant sigma.
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_iterations: 4,
+        ..fast(Mode::Warl)
+    })
+    .unwrap();
+    while cur.phase() == Phase::JointWrench {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    let scale = |c: &SwitchingCurriculum| match c.applied_wrench_scale() {
+        WrenchSource::Replay { scale } => scale,
+        other => panic!("expected a replay, got {other:?}"),
+    };
+    assert_eq!(scale(&cur), 1.0);
+    assert_eq!(cur.applied_wrench(0, &ZERO_WRENCH)[0], 2.0);
+    // zeta 0.3 < gamma: the ramp holds (and the phase cannot converge).
+    for _ in 0..3 {
+        assert!(iteration(&mut cur, 10, 3, None).is_none());
+        assert_eq!(scale(&cur), 1.0);
+    }
+    // A fresh phase is needed for zeta to reach gamma quickly: use a second curriculum
+    // whose adaptation sees success from the start.
+    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_iterations: 4,
+        ..fast(Mode::Warl)
+    })
+    .unwrap();
+    while cur.phase() == Phase::JointWrench {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    let mut seen = vec![scale(&cur)];
+    let mut switched_at = None;
+    for n in 1..=20u32 {
+        if let Some(t) = iteration(&mut cur, 10, 10, None) {
+            assert_eq!(t.from, Phase::Adaptation);
+            assert_eq!(t.reason, SwitchReason::Converged);
+            switched_at = Some(n);
+            break;
+        }
+        seen.push(scale(&cur));
+    }
+    let expect = [1.0, 0.95, 0.9, 0.85, 0.8];
+    assert_eq!(seen.len(), expect.len(), "{seen:?}");
+    for (a, b) in seen.iter().zip(expect) {
+        assert!((a - b).abs() < 1e-9, "{seen:?}");
+    }
+    // It converges once the scale is sigma (the `fast` config alone converges at the 2nd).
+    assert_eq!(switched_at, Some(5));
+    // The ramp restarts with each adaptation phase and survives a save/load mid-ramp.
+    while cur.phase() != Phase::Adaptation {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    iteration(&mut cur, 10, 10, None);
+    iteration(&mut cur, 10, 10, None);
+    let mid = scale(&cur);
+    assert!(mid < 1.0 && mid > 0.8, "{mid}");
+    let text = serde_json::to_string(&cur).unwrap();
+    let back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
+    assert_eq!(scale(&back), mid);
+    // A replay scale outside [sigma, 1] is rejected by name.
+    let bad = text.replace(&format!("\"replay_scale\":{mid}"), "\"replay_scale\":0.5");
+    assert_ne!(bad, text);
+    let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
+    assert!(err.to_string().contains("replay_scale"), "{err}");
+}
+
+#[test]
 fn ramp_switches_at_the_computed_iteration() {
     // Success rates per iteration 0.2, 0.4, 0.6, 0.8, then 1.0: after n >= 4 iterations
     // zeta_n = 1 - 2/n and delta_zeta_n = 2 / (n (n - 1)).

@@ -41,6 +41,10 @@ pub struct LearnerServiceConfig {
     pub retention: Retention,
     /// After the first batch of a version arrives, wait at most this long for the rest.
     pub rollout_timeout: Duration,
+    /// No batch of the current version at all this long after publishing it: publish the
+    /// same weights again with the next `attempt` (a lost weights message or a lost batch
+    /// would otherwise leave learner and actors waiting for each other forever).
+    pub republish_after: Duration,
     /// Batches more than this many versions old are dropped (and counted).
     pub max_policy_lag: u64,
     pub resume: bool,
@@ -123,6 +127,9 @@ pub struct IterationMetrics {
     pub phase: String,
     pub cycle: u32,
     pub zeta: f32,
+    /// Scale of the replayed W_saved (adaptation phase only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_scale: Option<f32>,
     pub wrench_active: bool,
     pub policy_loss: f32,
     pub value_loss: f32,
@@ -399,14 +406,16 @@ pub async fn run_learner(
     while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
         let version = iteration;
         let (mean, var) = (norm.state().mean.clone(), norm.state().var.clone());
-        let update = PolicyUpdate {
+        let mut update = PolicyUpdate {
             version,
+            attempt: 0,
             weights: ppo.model().to_safetensors_bytes()?,
             obs_mean: mean.iter().map(|x| *x as f32).collect(),
             obs_var: var.iter().map(|x| *x as f32).collect(),
             obs_count: norm.count() as f64,
         };
         policy_pub.publish(update.encode()).await.map_err(bus)?;
+        let mut published_at = Instant::now();
 
         // Gather this version's rollouts from the live actors.
         let t0 = Instant::now();
@@ -431,6 +440,20 @@ pub async fn run_learner(
             let all_in = !actors.is_empty() && actors.iter().all(|a| have.contains(&a.as_str()));
             if all_in || first_at.is_some_and(|t| t.elapsed() >= cfg.rollout_timeout) {
                 break;
+            }
+            if batches.is_empty()
+                && !actors.is_empty()
+                && published_at.elapsed() >= cfg.republish_after
+            {
+                update.attempt += 1;
+                warn!(
+                    version,
+                    attempt = update.attempt,
+                    waited_s = published_at.elapsed().as_secs_f64(),
+                    "no rollout batch of this version arrived: publishing the weights again"
+                );
+                policy_pub.publish(update.encode()).await.map_err(bus)?;
+                published_at = Instant::now();
             }
             let got = tokio::time::timeout(Duration::from_millis(50), rollouts.recv()).await;
             let Ok(Some(r)) = got else { continue };
@@ -525,6 +548,10 @@ pub async fn run_learner(
                 .map_or("joint_wrench".into(), |c| phase_str(c.phase).into()),
             cycle: cstate.as_ref().map_or(0, |c| c.cycle),
             zeta: cstate.as_ref().map_or(0.0, |c| c.zeta),
+            replay_scale: cstate
+                .as_ref()
+                .filter(|c| c.phase == warl_proto::Phase::Adaptation)
+                .map(|c| c.replay_scale),
             wrench_active: batches[0].wrench_active,
             policy_loss: stats.policy_loss,
             value_loss: stats.value_loss,

@@ -18,6 +18,11 @@ const MAGIC: [u8; 4] = *b"WRLP";
 pub struct PolicyUpdate {
     /// Learner iteration that produced these weights.
     pub version: u64,
+    /// 0 for the first publication of `version`; the learner republishes the same weights
+    /// with a higher attempt when no rollout of this version arrived in time (a lost weights
+    /// message or a lost batch), and an actor acts on a version again only for a higher
+    /// attempt than the one it used.
+    pub attempt: u32,
     /// Safetensors bytes (opaque to this crate).
     pub weights: Vec<u8>,
     /// Running observation mean.
@@ -32,6 +37,7 @@ pub struct PolicyUpdate {
 #[derive(Serialize, Deserialize)]
 struct Envelope {
     version: u64,
+    attempt: u32,
     weights_len: u64,
     norm_len: u32,
     obs_count: f64,
@@ -67,6 +73,7 @@ impl PolicyUpdate {
     pub fn encode(&self) -> Vec<u8> {
         let env = Envelope {
             version: self.version,
+            attempt: self.attempt,
             weights_len: self.weights.len() as u64,
             norm_len: self.obs_mean.len() as u32,
             obs_count: self.obs_count,
@@ -87,6 +94,7 @@ impl PolicyUpdate {
         r.expect_payload(env.weights_len + 8 * env.norm_len as u64)?;
         let update = PolicyUpdate {
             version: env.version,
+            attempt: env.attempt,
             weights: r.bytes("weights", env.weights_len)?,
             obs_mean: r.f32s("obs_mean", env.norm_len as u64)?,
             obs_var: r.f32s("obs_var", env.norm_len as u64)?,

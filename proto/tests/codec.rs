@@ -365,6 +365,7 @@ fn garbage_never_panics() {
 fn policy() -> PolicyUpdate {
     PolicyUpdate {
         version: 17,
+        attempt: 2,
         weights: (0..1000u32).map(|i| i as u8).collect(),
         obs_mean: vec![0.5, -1.0, 2.0],
         obs_var: vec![1.0, 0.25, 4.0],

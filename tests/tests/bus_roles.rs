@@ -119,6 +119,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
             checkpoint_every: 2,
             retention: Default::default(),
             rollout_timeout: Duration::from_secs(5),
+            republish_after: Duration::from_secs(120),
             max_policy_lag: 1,
             resume: false,
         },

@@ -139,9 +139,25 @@ struct BenchSimArgs {
     json: bool,
 }
 
+/// Zenoh's RX runtime threads (its default: 2) for every session of this process, unless
+/// `ZENOH_RUNTIME` is set. A blocking (`CongestionControl::Block`) forward waits on the RX
+/// worker that received the message: in `warl train`, two actors' rollouts forwarded by the
+/// in-process router to a full learner link held both default workers, so the learner's own
+/// RX task never ran to drain that link; zenoh closed the transport after
+/// `wait_before_close`, the batches were lost and the run stalled (seen on resumes). Blocked
+/// threads cost no CPU; 16 keeps a worker free for up to ~12 actor shards per process.
+const ZENOH_RX_THREADS: usize = 16;
+
 fn main() -> Result<()> {
     // Before any thread starts: keep the learner's large tensor buffers for reuse.
     warl_learner::tune_allocator();
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // Read once by zenoh at its first runtime use; no other thread exists yet.
+        std::env::set_var(
+            "ZENOH_RUNTIME",
+            format!("(rx: (worker_threads: {ZENOH_RX_THREADS}))"),
+        );
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

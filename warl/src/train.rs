@@ -36,6 +36,9 @@ pub struct RunParams {
     pub envs_per_actor: usize,
     pub threads_per_actor: usize,
     pub rollout_timeout_s: f64,
+    /// No batch of a version at all this long after its weights went out: publish them again.
+    #[serde(default = "default_republish_after_s")]
+    pub republish_after_s: f64,
     pub max_policy_lag: u64,
     pub curriculum_wait_s: f64,
     pub scale_delta_to_batch: bool,
@@ -48,6 +51,9 @@ fn default_keep_checkpoints() -> u64 {
 }
 fn default_keep_checkpoint_every() -> u64 {
     500
+}
+fn default_republish_after_s() -> f64 {
+    120.0
 }
 
 /// `configs/train/*.toml`.
@@ -93,6 +99,9 @@ impl TrainConfig {
         }
         if !(r.rollout_timeout_s > 0.0) {
             bail!("run.rollout_timeout_s: must be positive");
+        }
+        if !(r.republish_after_s > 0.0 && r.republish_after_s.is_finite()) {
+            bail!("run.republish_after_s: must be positive and finite");
         }
         if !(r.curriculum_wait_s >= 0.0) {
             bail!("run.curriculum_wait_s: must be >= 0");
@@ -289,6 +298,7 @@ impl Plan {
                 keep_every: self.train.run.keep_checkpoint_every,
             },
             rollout_timeout: Duration::from_secs_f64(self.train.run.rollout_timeout_s),
+            republish_after: Duration::from_secs_f64(self.train.run.republish_after_s),
             max_policy_lag: self.train.run.max_policy_lag,
             resume,
         }

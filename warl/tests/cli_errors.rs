@@ -91,6 +91,11 @@ fn train_config_errors_name_the_key() {
             "rollout_timeout_s",
         ),
         (
+            "republish-zero",
+            ("run.republish_after_s", toml::Value::Float(0.0)),
+            "republish_after_s",
+        ),
+        (
             "hidden-zero",
             (
                 "policy.actor_hidden",

@@ -1,0 +1,133 @@
+//! A version whose rollouts never arrive (a lost weights message or a lost batch) must not
+//! stall the run: the learner publishes the same weights again with the next attempt, and
+//! an actor acts on it.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use warl_actor::{run_actor, ActorConfig};
+use warl_bus::BusConfig;
+use warl_learner::service::{run_learner, LearnerServiceConfig};
+use warl_learner::{ModelDims, PolicyConfig, PpoConfig, WRENCH_DIM};
+use warl_proto::{keys, Limits, PolicyUpdate};
+use warl_sim::EnvConfig;
+
+const RUN: &str = "republish";
+
+async fn next(s: &mut warl_bus::LatestSubscriber, what: &str) -> PolicyUpdate {
+    let sample = tokio::time::timeout(Duration::from_secs(20), s.recv())
+        .await
+        .unwrap_or_else(|_| panic!("{what} within 20 s"))
+        .expect("subscriber open");
+    PolicyUpdate::decode(&sample.payload().to_bytes(), &Limits::default()).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn learner_republishes_a_version_that_got_no_batch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let router = warl_bus::router(&["tcp/127.0.0.1:0".into()]).await.unwrap();
+    let endpoint = warl_bus::locators(&router)
+        .await
+        .into_iter()
+        .find(|l| l.starts_with("tcp/127.0.0.1:"))
+        .expect("a loopback locator");
+    let bus = BusConfig::client([endpoint]);
+
+    // A live actor that never answers: its batch of version 0 is "lost".
+    let ghost = warl_bus::open(&bus).await.unwrap();
+    let _ghost_token = warl_bus::declare_alive(&ghost, RUN, warl_bus::ROLE_ACTOR, "ghost")
+        .await
+        .unwrap();
+    let observer = warl_bus::open(&bus).await.unwrap();
+    let mut policy = warl_bus::subscribe_with_latest(
+        &observer,
+        keys::policy(RUN).unwrap(),
+        8,
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+
+    let env = EnvConfig::load("go2", "reach").unwrap();
+    let nj = env.robot.num_joints();
+    let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
+    let dims = ModelDims {
+        obs_dim: p + q,
+        num_joints: nj,
+        wrench_dim: WRENCH_DIM,
+        critic_obs_dim: p + q,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let learner = tokio::spawn(run_learner(
+        warl_bus::open(&bus).await.unwrap(),
+        LearnerServiceConfig {
+            run: RUN.into(),
+            run_dir: tmp.path().join(RUN),
+            dims,
+            policy: PolicyConfig {
+                actor_hidden: vec![32],
+                critic_hidden: vec![32],
+                init_noise_std: 1.0,
+                max_noise_std: None,
+            },
+            ppo: PpoConfig::default(),
+            seed: 1,
+            max_iterations: 1,
+            checkpoint_every: 1,
+            retention: Default::default(),
+            rollout_timeout: Duration::from_secs(2),
+            republish_after: Duration::from_secs(1),
+            max_policy_lag: 1,
+            resume: false,
+        },
+        stop.clone(),
+        |_| {},
+    ));
+
+    let first = next(&mut policy, "version 0").await;
+    assert_eq!((first.version, first.attempt), (0, 0));
+    let again = next(&mut policy, "a republication of version 0").await;
+    assert_eq!((again.version, again.attempt), (0, 1));
+    assert_eq!(
+        again.weights, first.weights,
+        "the same weights, not a new version"
+    );
+    assert_eq!(again.obs_mean, first.obs_mean);
+
+    // An actor that acts on what is published now lets the iteration finish (the ghost's
+    // batch is waited for only `rollout_timeout` once a batch arrived).
+    let actor = tokio::spawn(run_actor(
+        warl_bus::open(&bus).await.unwrap(),
+        ActorConfig {
+            run: RUN.into(),
+            id: "a0".into(),
+            env,
+            envs: 2,
+            threads: 1,
+            seed: 5,
+            steps_per_iteration: 8,
+            wrench_actions: true,
+            wrench_penalty: true,
+            curriculum_wait: Duration::from_millis(100),
+            max_iterations: None,
+        },
+        stop.clone(),
+    ));
+    let report = tokio::time::timeout(Duration::from_secs(40), learner)
+        .await
+        .expect("the learner finishes its iteration")
+        .unwrap()
+        .expect("learner ok");
+    assert_eq!(report.iterations, 1);
+    stop.store(true, Ordering::Relaxed);
+    let a = tokio::time::timeout(Duration::from_secs(15), actor)
+        .await
+        .expect("actor stops")
+        .unwrap()
+        .expect("actor ok");
+    assert!(a.iterations >= 1, "{a:?}");
+    let _ = observer.close().await;
+    let _ = ghost.close().await;
+    let _ = router.close().await;
+}
