@@ -311,6 +311,7 @@ impl SwitchingCurriculum {
         let s = &mut self.s;
         s.iteration = s.iteration.saturating_add(1);
         s.phase_iterations = s.phase_iterations.saturating_add(1);
+        let iteration_success = s.zeta_tracker.iteration_success_rate();
         s.delta_zeta = s
             .zeta_tracker
             .end_iteration(s.config.zeta, s.config.delta_zeta_unit);
@@ -338,8 +339,13 @@ impl SwitchingCurriculum {
             }
             _ => false,
         };
-        // The replay ramp moves only while the policy keeps up with it (zeta >= gamma).
-        if s.phase == Phase::Adaptation && !ramp_done && zeta.is_some_and(|z| z >= s.config.gamma) {
+        // The replay ramp moves only while the policy keeps up with it: this iteration's own
+        // success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
+        // 5 steps past the point where success had halved).
+        if s.phase == Phase::Adaptation
+            && !ramp_done
+            && iteration_success.is_some_and(|r| r >= s.config.gamma)
+        {
             let step = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
             let k = s.replay_scale.unwrap_or(sigma) - step;
             // Within rounding of sigma counts as sigma (no 41st step of 1e-17).

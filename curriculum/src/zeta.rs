@@ -20,6 +20,9 @@ pub struct ZetaTracker {
     pub(crate) ema_w: f64,
     /// Episodes that ended in the current iteration.
     pub(crate) iter_episodes: u64,
+    /// Successful episodes among them (absent in files written before it existed).
+    #[serde(default)]
+    pub(crate) iter_successes: u64,
     /// zeta when the current iteration began (`None`: no episode in the phase yet).
     pub(crate) zeta_at_iter_start: Option<f64>,
 }
@@ -32,6 +35,7 @@ impl ZetaTracker {
         let s = if success { 1.0 } else { 0.0 };
         if success {
             self.successes = self.successes.saturating_add(1);
+            self.iter_successes = self.iter_successes.saturating_add(1);
         }
         if let ZetaConfig::Ema { beta } = cfg {
             self.ema_m = beta * self.ema_m + (1.0 - beta) * s;
@@ -65,6 +69,7 @@ impl ZetaTracker {
         };
         self.zeta_at_iter_start = after;
         self.iter_episodes = 0;
+        self.iter_successes = 0;
         delta
     }
 
@@ -83,11 +88,25 @@ impl ZetaTracker {
         self.iter_episodes
     }
 
+    /// Success rate of the current iteration's episodes alone; `None` without episodes.
+    pub fn iteration_success_rate(&self) -> Option<f64> {
+        (self.iter_episodes > 0).then(|| self.iter_successes as f64 / self.iter_episodes as f64)
+    }
+
     pub(crate) fn validate(&self) -> Result<()> {
         if self.successes > self.episodes {
             return Err(state_err(
                 "zeta_tracker.successes",
                 format!("{} exceeds episodes {}", self.successes, self.episodes),
+            ));
+        }
+        if self.iter_successes > self.iter_episodes {
+            return Err(state_err(
+                "zeta_tracker.iter_successes",
+                format!(
+                    "{} exceeds iter_episodes {}",
+                    self.iter_successes, self.iter_episodes
+                ),
             ));
         }
         if self.iter_episodes > self.episodes {

@@ -75,7 +75,7 @@ fn joint_wrench_waits_for_min_saved_updates() {
 #[test]
 fn replay_ramp_descends_from_one_to_sigma_while_zeta_holds() {
     // replay_ramp_iterations 4: the adaptation replays 1.0, 0.95, 0.9, 0.85, then sigma 0.8
-    // (one step per iteration that ends with zeta >= gamma); it cannot converge before the
+    // (one step per iteration whose success rate is >= gamma); it cannot converge before the
     // scale is sigma, it holds while zeta < gamma, and 0 is the paper's constant sigma.
     let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
     let mut cur = SwitchingCurriculum::new(CurriculumConfig {
@@ -133,6 +133,11 @@ fn replay_ramp_descends_from_one_to_sigma_while_zeta_holds() {
     iteration(&mut cur, 10, 10, None);
     let mid = scale(&cur);
     assert!(mid < 1.0 && mid > 0.8, "{mid}");
+    // The gate is the iteration's own success rate: 5 of 10 holds the ramp although zeta
+    // (here the phase mean, 25 of 30) is still above gamma.
+    iteration(&mut cur, 10, 5, None);
+    assert!(cur.zeta().unwrap() >= 0.6, "{:?}", cur.zeta());
+    assert_eq!(scale(&cur), mid);
     let text = serde_json::to_string(&cur).unwrap();
     let back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
     assert_eq!(scale(&back), mid);
