@@ -73,40 +73,37 @@ fn joint_wrench_waits_for_min_saved_updates() {
 }
 
 #[test]
-fn replay_ramp_descends_from_one_to_sigma_while_zeta_holds() {
+fn replay_ramp_descends_from_one_to_sigma_while_success_holds() {
     // replay_ramp_iterations 4: the adaptation replays 1.0, 0.95, 0.9, 0.85, then sigma 0.8
     // (one step per iteration whose success rate is >= gamma); it cannot converge before the
-    // scale is sigma, it holds while zeta < gamma, and 0 is the paper's constant sigma.
+    // scale is sigma and holds while success is below gamma. (0, the paper's constant sigma,
+    // is the default the other tests run.)
     let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
-    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
-        replay_ramp_iterations: 4,
-        ..fast(Mode::Warl)
-    })
-    .unwrap();
-    while cur.phase() == Phase::JointWrench {
-        iteration(&mut cur, 10, 10, Some(&w));
-    }
+    let in_adaptation = || {
+        let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+            replay_ramp_iterations: 4,
+            ..fast(Mode::Warl)
+        })
+        .unwrap();
+        while cur.phase() == Phase::JointWrench {
+            iteration(&mut cur, 10, 10, Some(&w));
+        }
+        cur
+    };
     let scale = |c: &SwitchingCurriculum| match c.applied_wrench_scale() {
         WrenchSource::Replay { scale } => scale,
         other => panic!("expected a replay, got {other:?}"),
     };
+    let mut cur = in_adaptation();
     assert_eq!(scale(&cur), 1.0);
     assert_eq!(cur.applied_wrench(0, &ZERO_WRENCH)[0], 2.0);
-    // zeta 0.3 < gamma: the ramp holds (and the phase cannot converge).
+    // Success 0.3 < gamma: the ramp holds (and the phase cannot converge).
     for _ in 0..3 {
         assert!(iteration(&mut cur, 10, 3, None).is_none());
         assert_eq!(scale(&cur), 1.0);
     }
-    // A fresh phase is needed for zeta to reach gamma quickly: use a second curriculum
-    // whose adaptation sees success from the start.
-    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
-        replay_ramp_iterations: 4,
-        ..fast(Mode::Warl)
-    })
-    .unwrap();
-    while cur.phase() == Phase::JointWrench {
-        iteration(&mut cur, 10, 10, Some(&w));
-    }
+    // An adaptation that succeeds from the start ramps down one step per iteration.
+    let mut cur = in_adaptation();
     let mut seen = vec![scale(&cur)];
     let mut switched_at = None;
     for n in 1..=20u32 {

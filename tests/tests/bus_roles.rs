@@ -12,9 +12,8 @@ use warl_bus::BusConfig;
 use warl_curriculum::service::{run_curriculum, CurriculumServiceConfig};
 use warl_curriculum::CurriculumConfig;
 use warl_learner::service::{run_learner, IterationMetrics, LearnerServiceConfig};
-use warl_learner::{ModelDims, PolicyConfig, PpoConfig, WRENCH_DIM};
+use warl_learner::{PolicyConfig, PpoConfig};
 use warl_proto::{keys, CurriculumState, LearnerStats, Phase};
-use warl_sim::EnvConfig;
 
 const RUN: &str = "busroles";
 
@@ -44,16 +43,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
     let tmp = tempfile::tempdir().unwrap();
     let run_dir = tmp.path().join(RUN);
 
-    let router = warl_bus::router(&["tcp/127.0.0.1:0".into()]).await.unwrap();
-    let locs = warl_bus::locators(&router).await;
-    let endpoint = locs
-        .iter()
-        .find(|l| l.starts_with("tcp/127.0.0.1:"))
-        .unwrap_or_else(|| panic!("router locators {locs:?}"))
-        .clone();
-    assert_ne!(endpoint, "tcp/127.0.0.1:0", "the bound port is reported");
-    let bus = BusConfig::client([endpoint.clone()]);
-    assert!(!bus.multicast_scouting);
+    let (router, bus) = warl_tests::loopback_router().await;
 
     // An outside observer of the learner's telemetry, subscribed before the run.
     let observer = warl_bus::open(&bus).await.unwrap();
@@ -62,15 +52,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
         .await
         .unwrap();
 
-    let env = EnvConfig::load("go2", "reach").unwrap();
-    let nj = env.robot.num_joints();
-    let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
-    let dims = ModelDims {
-        obs_dim: p + q,
-        num_joints: nj,
-        wrench_dim: WRENCH_DIM,
-        critic_obs_dim: p + q,
-    };
+    let (env, dims) = warl_tests::go2_reach();
     let stop = Arc::new(AtomicBool::new(false));
 
     let cur_task = tokio::spawn(run_curriculum(

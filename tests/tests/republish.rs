@@ -7,11 +7,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use warl_actor::{run_actor, ActorConfig};
-use warl_bus::BusConfig;
 use warl_learner::service::{run_learner, LearnerServiceConfig};
-use warl_learner::{ModelDims, PolicyConfig, PpoConfig, WRENCH_DIM};
+use warl_learner::{PolicyConfig, PpoConfig};
 use warl_proto::{keys, Limits, PolicyUpdate};
-use warl_sim::EnvConfig;
 
 const RUN: &str = "republish";
 
@@ -26,13 +24,7 @@ async fn next(s: &mut warl_bus::LatestSubscriber, what: &str) -> PolicyUpdate {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn learner_republishes_a_version_that_got_no_batch() {
     let tmp = tempfile::tempdir().unwrap();
-    let router = warl_bus::router(&["tcp/127.0.0.1:0".into()]).await.unwrap();
-    let endpoint = warl_bus::locators(&router)
-        .await
-        .into_iter()
-        .find(|l| l.starts_with("tcp/127.0.0.1:"))
-        .expect("a loopback locator");
-    let bus = BusConfig::client([endpoint]);
+    let (router, bus) = warl_tests::loopback_router().await;
 
     // A live actor that never answers: its batch of version 0 is "lost".
     let ghost = warl_bus::open(&bus).await.unwrap();
@@ -49,15 +41,7 @@ async fn learner_republishes_a_version_that_got_no_batch() {
     .await
     .unwrap();
 
-    let env = EnvConfig::load("go2", "reach").unwrap();
-    let nj = env.robot.num_joints();
-    let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
-    let dims = ModelDims {
-        obs_dim: p + q,
-        num_joints: nj,
-        wrench_dim: WRENCH_DIM,
-        critic_obs_dim: p + q,
-    };
+    let (env, dims) = warl_tests::go2_reach();
     let stop = Arc::new(AtomicBool::new(false));
     let learner = tokio::spawn(run_learner(
         warl_bus::open(&bus).await.unwrap(),
