@@ -219,6 +219,24 @@ impl ActorCritic {
         Ok(())
     }
 
+    /// Replaces the noise bound (a training setting, unlike the architecture): a resumed run
+    /// takes it from its training config, not from the checkpoint. Clamps at once, so the
+    /// next rollout already acts with the new bound.
+    pub fn set_max_noise_std(&mut self, max_noise_std: Option<f32>) -> Result<()> {
+        let config = PolicyConfig {
+            max_noise_std,
+            ..self.config.clone()
+        };
+        config.validate()?;
+        self.config = config;
+        self.clamp_noise_std()
+    }
+
+    /// The noise bound in force ([`PolicyConfig::max_noise_std`]).
+    pub fn max_noise_std(&self) -> Option<f32> {
+        self.config.max_noise_std
+    }
+
     /// Current wrench log-std `[7]`, if the model has pi_w.
     pub fn wrench_log_std(&self) -> Result<Option<Vec<f32>>> {
         match &self.wrench_log_std {
@@ -443,6 +461,28 @@ mod tests {
             max_noise_std: None,
         };
         ActorCritic::new(5, 3, wrench, 5, &cfg, 7).unwrap()
+    }
+
+    #[test]
+    fn set_max_noise_std_clamps_at_once_and_is_saved() {
+        let mut m = small(7);
+        assert!(m
+            .joint_log_std()
+            .unwrap()
+            .iter()
+            .all(|l| (l - 0.5f32.ln()).abs() < 1e-6));
+        m.set_max_noise_std(Some(0.25)).unwrap();
+        let bound = 0.25f32.ln() + 1e-6;
+        assert!(m.joint_log_std().unwrap().iter().all(|l| *l <= bound));
+        assert!(m
+            .wrench_log_std()
+            .unwrap()
+            .unwrap()
+            .iter()
+            .all(|l| *l <= bound));
+        let back = ActorCritic::from_safetensors_bytes(&m.to_safetensors_bytes().unwrap()).unwrap();
+        assert_eq!(back.max_noise_std(), Some(0.25));
+        assert!(m.set_max_noise_std(Some(-1.0)).is_err(), "validated");
     }
 
     #[test]

@@ -338,6 +338,15 @@ pub async fn run_learner(
                 lr = m.learning_rate,
                 "resumed from checkpoint"
             );
+            let mut p = p;
+            if p.model().max_noise_std() != cfg.policy.max_noise_std {
+                info!(
+                    checkpoint = ?p.model().max_noise_std(),
+                    config = ?cfg.policy.max_noise_std,
+                    "policy.max_noise_std: the training config's value replaces the checkpoint's"
+                );
+                p.model_mut().set_max_noise_std(cfg.policy.max_noise_std)?;
+            }
             (p, n, m.iteration, m.wall_time_s)
         } else {
             let d = cfg.dims;
