@@ -69,14 +69,17 @@ async fn learner_republishes_a_version_that_got_no_batch() {
         |_| {},
     ));
 
+    // Version 0 goes out (attempt 0; the observer may miss it if its subscription is still
+    // propagating), then again with a higher attempt and the same weights.
     let first = next(&mut policy, "version 0").await;
-    assert_eq!((first.version, first.attempt), (0, 0));
-    let again = next(&mut policy, "a republication of version 0").await;
-    assert_eq!((again.version, again.attempt), (0, 1));
-    assert_eq!(
-        again.weights, first.weights,
-        "the same weights, not a new version"
-    );
+    assert_eq!(first.version, 0);
+    let mut again = first.clone();
+    while again.attempt == 0 {
+        again = next(&mut policy, "a republication of version 0").await;
+    }
+    assert_eq!(again.version, 0, "republished, not a new version");
+    assert!(again.attempt >= 1);
+    assert_eq!(again.weights, first.weights, "the same weights");
     assert_eq!(again.obs_mean, first.obs_mean);
 
     // An actor that acts on what is published now lets the iteration finish (the ghost's
