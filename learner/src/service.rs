@@ -326,7 +326,7 @@ pub async fn run_learner(
     std::fs::create_dir_all(&cfg.run_dir).map_err(|e| io_err(&cfg.run_dir, e))?;
     let (mut ppo, mut norm, mut iteration, mut wall0) =
         if cfg.resume && cfg.run_dir.join("checkpoints/latest.json").exists() {
-            let (p, n, m) = load_checkpoint(&cfg.run_dir, cfg.ppo.clone())?;
+            let (mut p, n, m) = load_checkpoint(&cfg.run_dir, cfg.ppo.clone())?;
             if m.dims != cfg.dims {
                 return Err(LearnerError::InvalidInput(format!(
                     "resume: checkpoint dims {:?} differ from this run's {:?}",
@@ -338,7 +338,6 @@ pub async fn run_learner(
                 lr = m.learning_rate,
                 "resumed from checkpoint"
             );
-            let mut p = p;
             if p.model().max_noise_std() != cfg.policy.max_noise_std {
                 info!(
                     checkpoint = ?p.model().max_noise_std(),
