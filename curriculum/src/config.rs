@@ -254,6 +254,14 @@ pub struct CurriculumConfig {
     /// policy stopped trying to jump (the collision penalty wins) instead of recovering.
     /// 0 is the paper's rule (replay sigma * W_saved from the first step).
     pub replay_ramp_iterations: u64,
+    /// Not in the paper: after each step of the replay ramp, the gate is not looked at for
+    /// this many iterations. Why: an episode reports its outcome when it ends, so an
+    /// iteration's success rate describes episodes that started under the scale of several
+    /// iterations before. With no hold the HurdleJump ramp ran 4-6 steps past the scale
+    /// where the policy failed (0.87 -> 0.84 with the cliff at 0.845) before success fell.
+    /// Set it to at least the episode length in iterations (`max_episode_steps /
+    /// steps_per_iteration`). 0: the gate is looked at every iteration.
+    pub replay_ramp_hold_iterations: u64,
 }
 
 impl Default for CurriculumConfig {
@@ -273,6 +281,7 @@ impl Default for CurriculumConfig {
             min_phase_episodes: 200,
             min_saved_updates: 0,
             replay_ramp_iterations: 0,
+            replay_ramp_hold_iterations: 0,
         }
     }
 }
@@ -301,6 +310,15 @@ impl CurriculumConfig {
         }
         if let ZetaConfig::Ema { beta } = self.zeta {
             in_open("zeta.beta", beta, 0.0, 1.0)?;
+        }
+        if self.replay_ramp_hold_iterations > 0 && self.replay_ramp_iterations == 0 {
+            return Err(config_err(
+                "replay_ramp_hold_iterations",
+                format!(
+                    "{} needs replay_ramp_iterations > 0 (there is no ramp to hold)",
+                    self.replay_ramp_hold_iterations
+                ),
+            ));
         }
         if self.max_phase_iterations == Some(0) {
             return Err(config_err(

@@ -198,6 +198,14 @@ pub struct CurriculumSnapshot {
     /// files written before the ramp existed (read as sigma).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     replay_scale: Option<f64>,
+    /// Iterations the ramp still waits before its gate is looked at again
+    /// (`replay_ramp_hold_iterations`). Absent in older files (read as 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    ramp_hold_left: u64,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// Algorithm 1 as a state machine, plus the saved-wrench buffer of Sec. III-D.
@@ -249,6 +257,7 @@ impl SwitchingCurriculum {
                 last_transition: None,
                 buffer: WrenchBuffer::new(),
                 replay_scale: None,
+                ramp_hold_left: 0,
             },
         })
     }
@@ -341,15 +350,18 @@ impl SwitchingCurriculum {
         };
         // The replay ramp moves only while the policy keeps up with it: this iteration's own
         // success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
-        // 5 steps past the point where success had halved).
-        if s.phase == Phase::Adaptation
-            && !ramp_done
-            && iteration_success.is_some_and(|r| r >= s.config.gamma)
-        {
-            let step = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
-            let k = s.replay_scale.unwrap_or(sigma) - step;
-            // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
-            s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+        // 5 steps past the point where success had halved), and only once the episodes that
+        // report it started under the current scale (the hold).
+        if s.phase == Phase::Adaptation && !ramp_done {
+            if s.ramp_hold_left > 0 {
+                s.ramp_hold_left -= 1;
+            } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
+                let step = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
+                let k = s.replay_scale.unwrap_or(sigma) - step;
+                // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
+                s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+                s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+            }
         }
         let capped = s
             .config
@@ -438,6 +450,7 @@ impl SwitchingCurriculum {
         s.phase = to;
         s.replay_scale =
             (to == Phase::Adaptation && s.config.replay_ramp_iterations > 0).then_some(1.0);
+        s.ramp_hold_left = 0;
         s.phase_iterations = 0;
         s.phase_serial += 1;
         s.zeta_tracker = ZetaTracker::default();
@@ -672,6 +685,17 @@ fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
                 ),
             ));
         }
+    }
+    if s.ramp_hold_left > s.config.replay_ramp_hold_iterations
+        || (s.ramp_hold_left > 0 && s.replay_scale.is_none())
+    {
+        return Err(state_err(
+            "ramp_hold_left",
+            format!(
+                "{} needs a ramping adaptation phase and at most replay_ramp_hold_iterations = {}",
+                s.ramp_hold_left, s.config.replay_ramp_hold_iterations
+            ),
+        ));
     }
     if s.phase_iterations > s.iteration {
         return Err(state_err(

@@ -146,6 +146,68 @@ fn replay_ramp_descends_from_one_to_sigma_while_success_holds() {
 }
 
 #[test]
+fn replay_ramp_hold_skips_the_gate_after_each_step() {
+    // replay_ramp_iterations 4, hold 2: after a step the next two iterations do not move the
+    // scale even when they succeed, the third does; a failing iteration after the hold keeps
+    // the scale and does not start a new hold. A hold without a ramp is a config error, and a
+    // hold left larger than the config's is rejected by name on load.
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_iterations: 4,
+        replay_ramp_hold_iterations: 2,
+        ..fast(Mode::Warl)
+    })
+    .unwrap();
+    while cur.phase() == Phase::JointWrench {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    let scale = |c: &SwitchingCurriculum| match c.applied_wrench_scale() {
+        WrenchSource::Replay { scale } => scale,
+        other => panic!("expected a replay, got {other:?}"),
+    };
+    // (successes of 10, scale after the iteration)
+    let script = [
+        (10, 0.95), // gate open: step, hold 2
+        (10, 0.95), // held
+        (10, 0.95), // held
+        (3, 0.95),  // gate looked at, fails: no step, no hold
+        (10, 0.9),  // step, hold 2
+        (0, 0.9),   // held
+    ];
+    for (i, (succ, want)) in script.into_iter().enumerate() {
+        assert!(
+            iteration(&mut cur, 10, succ, None).is_none(),
+            "iteration {i}"
+        );
+        assert!(
+            (scale(&cur) - want).abs() < 1e-9,
+            "iteration {i}: {}",
+            scale(&cur)
+        );
+    }
+    // Mid-hold state survives a save/load; one more held iteration, then a step.
+    let text = serde_json::to_string(&cur).unwrap();
+    assert!(text.contains("\"ramp_hold_left\":1"), "{text}");
+    let mut back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
+    iteration(&mut back, 10, 10, None);
+    assert!((scale(&back) - 0.9).abs() < 1e-9);
+    iteration(&mut back, 10, 10, None);
+    assert!((scale(&back) - 0.85).abs() < 1e-9, "{}", scale(&back));
+    let bad = text.replace("\"ramp_hold_left\":1", "\"ramp_hold_left\":3");
+    let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
+    assert!(err.to_string().contains("ramp_hold_left"), "{err}");
+    let err = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_hold_iterations: 2,
+        ..fast(Mode::Warl)
+    })
+    .unwrap_err();
+    assert!(
+        err.to_string().contains("replay_ramp_hold_iterations"),
+        "{err}"
+    );
+}
+
+#[test]
 fn ramp_switches_at_the_computed_iteration() {
     // Success rates per iteration 0.2, 0.4, 0.6, 0.8, then 1.0: after n >= 4 iterations
     // zeta_n = 1 - 2/n and delta_zeta_n = 2 / (n (n - 1)).
