@@ -163,6 +163,13 @@ pub struct TaskConfig {
     pub success_rotation_deg: f32,
     #[serde(default = "default_dyn_height_tol")]
     pub success_height_m: f32,
+    /// Not in the paper: at each reset the whole robot gets a horizontal velocity drawn
+    /// uniformly from +-this value (m/s) on x and y (legged_gym randomises +-0.5 m/s on
+    /// every base velocity axis). Why: with 0 every episode of a task starts from the same
+    /// settled pose, so a deterministic evaluation replays one trajectory N times.
+    /// Impulse joints only (a multibody keeps its velocities in joint coordinates).
+    #[serde(default)]
+    pub reset_velocity_noise_m_s: f32,
 }
 fn default_goal_pos_tol() -> f32 {
     0.2
@@ -481,6 +488,11 @@ impl TaskConfig {
             if !(v > 0.0) {
                 return Err(bad(f, name, "must be positive"));
             }
+        }
+        if !(self.reset_velocity_noise_m_s.is_finite()
+            && (0.0..=5.0).contains(&self.reset_velocity_noise_m_s))
+        {
+            return Err(bad(f, "reset_velocity_noise_m_s", "must be in [0, 5] m/s"));
         }
         crate::terrain::Terrain::new(&self.terrain).map(|_| ())
     }

@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::math::{Rotation, Vector};
 use rayon::prelude::*;
 
-use crate::config::{EnvConfig, TaskKind};
+use crate::config::{EnvConfig, JointModel, TaskKind};
 use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
 use crate::task::{self, RobotState, Target};
 use crate::terrain::Terrain;
@@ -37,6 +37,13 @@ impl EnvSpec {
         cfg.sim.validate()?;
         cfg.robot.validate()?;
         cfg.task.validate()?;
+        if cfg.task.reset_velocity_noise_m_s > 0.0 && cfg.sim.joint_model != JointModel::Impulse {
+            return Err(SimError::Invalid {
+                file: "task".into(),
+                field: "reset_velocity_noise_m_s".into(),
+                reason: "needs sim.joint_model = impulse (a multibody keeps its velocities in joint coordinates)".into(),
+            });
+        }
         let terrain = Terrain::new(&cfg.task.terrain)?;
         let q_def = cfg.robot.q_def.clone();
         let mut rw = RobotWorld::build(&cfg.robot, &cfg.sim, &terrain, &q_def)?;
@@ -207,8 +214,23 @@ impl Env {
             last_wrench: Wrench::ZERO,
             warmup: false,
         };
+        env.perturb_start(spec);
         env.rw.joint_state(&mut env.q, &mut env.qd);
         env
+    }
+
+    /// `task.reset_velocity_noise_m_s`: the whole robot moves at one random horizontal
+    /// velocity at the episode's start (a rigid motion: the joints feel nothing).
+    fn perturb_start(&mut self, spec: &EnvSpec) {
+        let n = spec.cfg.task.reset_velocity_noise_m_s;
+        if n > 0.0 {
+            let v = Vector::new(
+                self.rng.random_range(-n..=n),
+                self.rng.random_range(-n..=n),
+                0.0,
+            );
+            self.rw.add_linvel(v);
+        }
     }
 
     /// Starts the episode clock at a random step so that a batch of envs does not time out
@@ -242,6 +264,7 @@ impl Env {
         self.ret = 0.0;
         self.wrench_log.clear();
         self.target = spec.sample_target(&mut self.rng);
+        self.perturb_start(spec);
         // The settled snapshot, not q_def: PD sag leaves the joints up to ~0.15 rad off it.
         self.rw.joint_state(&mut self.q, &mut self.qd);
         self.last_wrench = Wrench::ZERO;

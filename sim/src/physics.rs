@@ -457,6 +457,15 @@ impl RobotWorld {
         torso.add_torque(wrench_world.torque, true);
     }
 
+    /// Adds `v` to the linear velocity of every robot body (impulse joints: each link is
+    /// its own rigid body, so this is a rigid motion of the whole robot).
+    pub fn add_linvel(&mut self, v: Vector) {
+        for b in &self.handles.bodies {
+            let rb = &mut self.world.bodies[*b];
+            rb.set_linvel(rb.linvel() + v, true);
+        }
+    }
+
     pub fn step(&mut self) {
         self.world.step();
         self.quarantined |= !self.world.quarantine().is_empty();

@@ -238,3 +238,108 @@ fn policy_wrench_matches_eqs_5_to_8() {
     let e = exploration_wrench(&[1.0, 3.0, -0.4, 0.0, 0.0, 10.0], 0.5, 500.0, 100.0);
     assert_eq!(e.to_array(), [250.0, 500.0, -100.0, 0.0, 0.0, 100.0]);
 }
+
+/// `reset_velocity_noise_m_s`: every reset gives the whole robot one horizontal velocity
+/// within the bound on top of the settled snapshot's (a rigid motion: the momentum grows by
+/// m dv, the joint rates do not change), different per env and per episode; 0 leaves the
+/// snapshot as it is; a multibody robot is refused.
+#[test]
+fn reset_velocity_noise_is_a_bounded_rigid_push() {
+    let c0 = EnvConfig::load("go2", "reach").unwrap();
+    let mut c = c0.clone();
+    c.task.reset_velocity_noise_m_s = 0.5;
+    let spec = EnvSpec::new(c.clone()).unwrap();
+    // The same settled snapshot without noise (the build is deterministic).
+    let spec0 = EnvSpec::new(c0).unwrap();
+    let momentum = |env: &Env| {
+        let mut p = rapier3d::math::Vector::ZERO;
+        for b in &spec.handles.bodies {
+            let rb = &env.rw.world.bodies[*b];
+            p += rb.mass() * rb.linvel();
+        }
+        p
+    };
+    let joint_rates = |env: &mut Env| {
+        let mut q = vec![0.0; spec.num_joints()];
+        let mut qd = vec![0.0; spec.num_joints()];
+        env.rw.joint_state(&mut q, &mut qd);
+        qd
+    };
+    let mut rest = Env::new(&spec0, 0, 7);
+    let (v0, p0, qd0) = (
+        rest.rw.torso().linvel(),
+        momentum(&rest),
+        joint_rates(&mut rest),
+    );
+    let m = spec.handles.total_mass;
+    let mut seen = Vec::new();
+    for index in 0..4 {
+        let mut env = Env::new(&spec, index, 7);
+        for episode in 0..2 {
+            if episode > 0 {
+                env.reset(&spec);
+            }
+            let dv = env.rw.torso().linvel() - v0;
+            assert!(
+                dv.x.abs() <= 0.5 && dv.y.abs() <= 0.5 && dv.z.abs() < 1e-6,
+                "{dv:?}"
+            );
+            let dp = momentum(&env) - p0;
+            assert!(
+                (dp - m * dv).length() < 1e-3 * m,
+                "momentum change {dp:?} vs m dv {:?}",
+                m * dv
+            );
+            let qd = joint_rates(&mut env);
+            for (a, b) in qd.iter().zip(&qd0) {
+                assert!(
+                    (a - b).abs() < 1e-3,
+                    "joint rates changed: {qd:?} vs {qd0:?}"
+                );
+            }
+            seen.push(dv);
+        }
+    }
+    for (i, a) in seen.iter().enumerate() {
+        for b in &seen[i + 1..] {
+            assert!(
+                (*a - *b).length() > 1e-4,
+                "two starts with the same velocity {a:?}"
+            );
+        }
+    }
+    // The push is real motion: 0.1 s later the base has moved along it by at most v t
+    // (friction slows it down) and by more than the robot at rest did.
+    let q_def = spec.cfg.robot.q_def.clone();
+    let run = |spec: &EnvSpec| {
+        let mut env = Env::new(spec, 0, 7);
+        let (v, x0) = (env.rw.torso().linvel(), env.rw.torso().translation());
+        for _ in 0..5 {
+            env.simulate(spec, &q_def, Wrench::ZERO);
+        }
+        (v, env.rw.torso().translation() - x0)
+    };
+    let (v, moved) = run(&spec);
+    let (_, moved0) = run(&spec0);
+    let t = 5.0 * spec.cfg.sim.policy_dt();
+    let along = (moved - moved0).x;
+    assert!(
+        along * v.x > 0.0 && along.abs() <= v.x.abs() * t + 0.01,
+        "moved {moved:?} (at rest {moved0:?}) in {t} s with v {v:?}"
+    );
+    // Multibody robots cannot take it; out-of-range values are refused by name.
+    let mut mb = c.clone();
+    mb.sim.joint_model = JointModel::Multibody;
+    let err = EnvSpec::new(mb).err().expect("multibody accepted");
+    assert!(
+        err.to_string().contains("reset_velocity_noise_m_s"),
+        "{err}"
+    );
+    let mut big = c;
+    big.task.reset_velocity_noise_m_s = 9.0;
+    let err = EnvSpec::new(big).err().expect("9 m/s accepted");
+    assert!(
+        err.to_string().contains("reset_velocity_noise_m_s"),
+        "{err}"
+    );
+}

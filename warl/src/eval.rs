@@ -40,6 +40,12 @@ pub struct EvalArgs {
     /// action, as a deployed policy acts).
     #[arg(long)]
     pub stochastic: bool,
+    /// Start each episode with the whole robot moving at a random horizontal velocity in
+    /// +-this many m/s (overrides the task's `reset_velocity_noise_m_s`). The tasks start
+    /// every episode from one settled pose, so without it a deterministic policy runs the
+    /// same trajectory in every goal episode.
+    #[arg(long)]
+    pub reset_velocity_noise: Option<f32>,
     #[arg(long)]
     pub json: bool,
 }
@@ -60,6 +66,8 @@ struct EvalReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     replay_scale: Option<f32>,
     stochastic: bool,
+    /// The task's start-velocity noise in effect (m/s, 0: every episode starts at rest).
+    reset_velocity_noise_m_s: f32,
     checkpoint_iteration: u64,
     task: String,
     robot: String,
@@ -130,7 +138,15 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
     anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
     let (model, norm, meta) = load(&a.checkpoint)?;
-    let cfg = EnvConfig::load(&a.robot, &a.task)?;
+    let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
+    if let Some(v) = a.reset_velocity_noise {
+        anyhow::ensure!(
+            v.is_finite() && (0.0..=5.0).contains(&v),
+            "--reset-velocity-noise: must be in [0, 5] m/s, got {v}"
+        );
+        cfg.task.reset_velocity_noise_m_s = v;
+    }
+    let noise = cfg.task.reset_velocity_noise_m_s;
     let has_wrench = model.has_wrench();
     anyhow::ensure!(
         a.alpha == 0.0 || has_wrench,
@@ -223,6 +239,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         alpha: a.alpha,
         replay_scale: a.replay,
         stochastic: a.stochastic,
+        reset_velocity_noise_m_s: noise,
         checkpoint_iteration: meta.iteration,
         task: a.task.clone(),
         robot: a.robot.clone(),

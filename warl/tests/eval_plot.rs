@@ -113,6 +113,18 @@ fn train_then_eval_and_plot() {
     let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
     assert_eq!(j["stochastic"].as_bool(), Some(true), "{j}");
     assert_eq!(j["episodes"].as_u64(), Some(20), "{j}");
+    // Start-velocity noise: reported in the JSON; out of range is an error naming the flag.
+    let r = eval_with(&dir, &["--reset-velocity-noise", "0.3"]);
+    assert!(
+        r.status.success(),
+        "eval --reset-velocity-noise failed:\n{}",
+        r.stderr
+    );
+    let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    let v = j["reset_velocity_noise_m_s"]
+        .as_f64()
+        .expect("reset_velocity_noise_m_s");
+    assert!((v - 0.3).abs() < 1e-6, "{j}");
     // Replaying the saved wrench: three iterations saved none, which is an error naming it;
     // and the replay cannot be combined with the wrench policy.
     for (extra, want) in [
@@ -122,6 +134,10 @@ fn train_then_eval_and_plot() {
             "--replay excludes --alpha",
         ),
         (&["--replay", "1.5"][..], "--replay"),
+        (
+            &["--reset-velocity-noise", "7"][..],
+            "--reset-velocity-noise",
+        ),
     ] {
         let r = eval_with(&dir, extra);
         assert!(!r.status.success(), "{extra:?} should fail");
