@@ -140,11 +140,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let (model, norm, meta) = load(&a.checkpoint)?;
     let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
     if let Some(v) = a.reset_velocity_noise {
-        anyhow::ensure!(
-            v.is_finite() && (0.0..=5.0).contains(&v),
-            "--reset-velocity-noise: must be in [0, 5] m/s, got {v}"
-        );
+        // The task's own check, named after the flag that set it.
         cfg.task.reset_velocity_noise_m_s = v;
+        cfg.task
+            .validate()
+            .with_context(|| format!("--reset-velocity-noise {v}"))?;
     }
     let noise = cfg.task.reset_velocity_noise_m_s;
     let has_wrench = model.has_wrench();
