@@ -262,6 +262,16 @@ pub struct CurriculumConfig {
     /// Set it to at least the episode length in iterations (`max_episode_steps /
     /// steps_per_iteration`). 0: the gate is looked at every iteration.
     pub replay_ramp_hold_iterations: u64,
+    /// Not in the paper: each step of the replay ramp whose gate passed doubles the next
+    /// step, up to this many times the base step `(1 - sigma) / replay_ramp_iterations`; a
+    /// gate that fails (success < gamma once the hold is over) resets it to the base step.
+    /// Why: with the hold, a fixed-step ramp makes every adaptation last at least
+    /// `replay_ramp_iterations * (hold + 1)` iterations (240 at 40 and 5), and at HurdleJump's
+    /// middle alphas success never dipped below gamma during the ramp (r4, alpha 0.64-0.33:
+    /// every adaptation ended 3-6 iterations after the ramp reached sigma), so the ramp, not
+    /// the policy, set the pace. Where the policy struggles the step stays at the base.
+    /// 1: a fixed step. >= 1.
+    pub replay_ramp_max_step_factor: u64,
 }
 
 impl Default for CurriculumConfig {
@@ -282,6 +292,7 @@ impl Default for CurriculumConfig {
             min_saved_updates: 0,
             replay_ramp_iterations: 0,
             replay_ramp_hold_iterations: 0,
+            replay_ramp_max_step_factor: 1,
         }
     }
 }
@@ -317,6 +328,21 @@ impl CurriculumConfig {
                 format!(
                     "{} needs replay_ramp_iterations > 0 (there is no ramp to hold)",
                     self.replay_ramp_hold_iterations
+                ),
+            ));
+        }
+        if self.replay_ramp_max_step_factor == 0 {
+            return Err(config_err(
+                "replay_ramp_max_step_factor",
+                "must be >= 1 (1: a fixed ramp step), got 0",
+            ));
+        }
+        if self.replay_ramp_max_step_factor > 1 && self.replay_ramp_iterations == 0 {
+            return Err(config_err(
+                "replay_ramp_max_step_factor",
+                format!(
+                    "{} needs replay_ramp_iterations > 0 (there is no ramp to speed up)",
+                    self.replay_ramp_max_step_factor
                 ),
             ));
         }

@@ -202,6 +202,19 @@ pub struct CurriculumSnapshot {
     /// (`replay_ramp_hold_iterations`). Absent in older files (read as 0).
     #[serde(default, skip_serializing_if = "is_zero")]
     ramp_hold_left: u64,
+    /// Current ramp step in units of the base step (`replay_ramp_max_step_factor`): 1 after
+    /// a phase switch or a failed gate, doubled by each passed gate. Absent in older files
+    /// (read as 1).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    ramp_step_factor: u64,
+}
+
+fn one() -> u64 {
+    1
+}
+
+fn is_one(v: &u64) -> bool {
+    *v == 1
 }
 
 fn is_zero(v: &u64) -> bool {
@@ -258,6 +271,7 @@ impl SwitchingCurriculum {
                 buffer: WrenchBuffer::new(),
                 replay_scale: None,
                 ramp_hold_left: 0,
+                ramp_step_factor: 1,
             },
         })
     }
@@ -356,11 +370,17 @@ impl SwitchingCurriculum {
             if s.ramp_hold_left > 0 {
                 s.ramp_hold_left -= 1;
             } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
-                let step = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
-                let k = s.replay_scale.unwrap_or(sigma) - step;
+                let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
+                let k = s.replay_scale.unwrap_or(sigma) - base * s.ramp_step_factor as f64;
                 // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
                 s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
                 s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+                s.ramp_step_factor = s
+                    .ramp_step_factor
+                    .saturating_mul(2)
+                    .min(s.config.replay_ramp_max_step_factor);
+            } else if iteration_success.is_some() {
+                s.ramp_step_factor = 1;
             }
         }
         let capped = s
@@ -451,6 +471,7 @@ impl SwitchingCurriculum {
         s.replay_scale =
             (to == Phase::Adaptation && s.config.replay_ramp_iterations > 0).then_some(1.0);
         s.ramp_hold_left = 0;
+        s.ramp_step_factor = 1;
         s.phase_iterations = 0;
         s.phase_serial += 1;
         s.zeta_tracker = ZetaTracker::default();
@@ -694,6 +715,18 @@ fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
             format!(
                 "{} needs a ramping adaptation phase and at most replay_ramp_hold_iterations = {}",
                 s.ramp_hold_left, s.config.replay_ramp_hold_iterations
+            ),
+        ));
+    }
+    if s.ramp_step_factor == 0
+        || s.ramp_step_factor > s.config.replay_ramp_max_step_factor
+        || (s.ramp_step_factor > 1 && s.replay_scale.is_none())
+    {
+        return Err(state_err(
+            "ramp_step_factor",
+            format!(
+                "{} needs a ramping adaptation phase and a value in [1, replay_ramp_max_step_factor = {}]",
+                s.ramp_step_factor, s.config.replay_ramp_max_step_factor
             ),
         ));
     }

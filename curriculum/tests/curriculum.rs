@@ -208,6 +208,84 @@ fn replay_ramp_hold_skips_the_gate_after_each_step() {
 }
 
 #[test]
+fn replay_ramp_step_doubles_while_the_gate_passes() {
+    // replay_ramp_iterations 8 (base step 0.025 with sigma 0.8), max factor 4, no hold: each
+    // passed gate steps by the current factor and doubles it (1, 2, 4, 4, ...); a failed gate
+    // keeps the scale and resets the factor to 1; the last step stops at sigma. The factor
+    // survives a save/load and is rejected by name when larger than the config allows.
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let config = CurriculumConfig {
+        replay_ramp_iterations: 8,
+        replay_ramp_max_step_factor: 4,
+        // Any |delta_zeta| passes: the phase converges as soon as the ramp is done.
+        delta: 1.0,
+        ..fast(Mode::Warl)
+    };
+    let mut cur = SwitchingCurriculum::new(config.clone()).unwrap();
+    while cur.phase() == Phase::JointWrench {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    let scale = |c: &SwitchingCurriculum| match c.applied_wrench_scale() {
+        WrenchSource::Replay { scale } => scale,
+        other => panic!("expected a replay, got {other:?}"),
+    };
+    assert_eq!(scale(&cur), 1.0);
+    // (successes of 10, scale after the iteration)
+    let script = [
+        (10, 0.975), // step 1 x 0.025, factor -> 2
+        (10, 0.925), // step 2 x, factor -> 4
+        (3, 0.925),  // gate fails: no step, factor -> 1
+        (10, 0.9),   // step 1 x, factor -> 2
+        (10, 0.85),  // step 2 x, factor -> 4
+    ];
+    for (i, (succ, want)) in script.into_iter().enumerate() {
+        assert!(
+            iteration(&mut cur, 10, succ, None).is_none(),
+            "iteration {i}"
+        );
+        assert!(
+            (scale(&cur) - want).abs() < 1e-9,
+            "iteration {i}: {}",
+            scale(&cur)
+        );
+    }
+    let text = serde_json::to_string(&cur).unwrap();
+    assert!(text.contains("\"ramp_step_factor\":4"), "{text}");
+    let mut back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
+    // 4 x 0.025 = 0.1 would pass sigma: the scale stops at 0.8, and the phase converges next.
+    assert!(iteration(&mut back, 10, 10, None).is_none());
+    assert!((scale(&back) - 0.8).abs() < 1e-9, "{}", scale(&back));
+    let t = iteration(&mut back, 10, 10, None).expect("converges at sigma");
+    assert_eq!(t.from, Phase::Adaptation);
+    // The next adaptation starts again at 1.0 with the base step.
+    while back.phase() != Phase::Adaptation {
+        iteration(&mut back, 10, 10, Some(&w));
+    }
+    iteration(&mut back, 10, 10, None);
+    assert!((scale(&back) - 0.975).abs() < 1e-9, "{}", scale(&back));
+    // Bad values, by name.
+    let bad = text.replace("\"ramp_step_factor\":4", "\"ramp_step_factor\":8");
+    let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
+    assert!(err.to_string().contains("ramp_step_factor"), "{err}");
+    for bad in [
+        CurriculumConfig {
+            replay_ramp_max_step_factor: 0,
+            ..config.clone()
+        },
+        CurriculumConfig {
+            replay_ramp_max_step_factor: 2,
+            ..fast(Mode::Warl)
+        },
+    ] {
+        let err = SwitchingCurriculum::new(bad).unwrap_err();
+        assert!(
+            err.to_string().contains("replay_ramp_max_step_factor"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
 fn ramp_switches_at_the_computed_iteration() {
     // Success rates per iteration 0.2, 0.4, 0.6, 0.8, then 1.0: after n >= 4 iterations
     // zeta_n = 1 - 2/n and delta_zeta_n = 2 / (n (n - 1)).

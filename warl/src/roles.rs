@@ -1,7 +1,8 @@
 //! The role subcommands: `train` (all roles in one process), `router`, `learner`,
 //! `curriculum`, `actor`.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -108,9 +109,12 @@ pub async fn train(a: TrainArgs) -> Result<()> {
 
     let cur_session = warl_bus::open(&bus).await?;
     let cur_cfg = plan.curriculum_config(resume);
-    let cur_stop = shutdown.clone();
+    // The curriculum stops after the learner, not on the signal: it must still count the
+    // learner's last iterations, or curriculum.json lags the checkpoint it is resumed with.
+    let cur_stop = Arc::new(AtomicBool::new(false));
+    let cur_stop2 = cur_stop.clone();
     let cur_task = tokio::spawn(async move {
-        warl_curriculum::service::run_curriculum(cur_session, cur_cfg, cur_stop).await
+        warl_curriculum::service::run_curriculum(cur_session, cur_cfg, cur_stop2).await
     });
 
     let mut actor_tasks = Vec::new();
@@ -157,6 +161,9 @@ pub async fn train(a: TrainArgs) -> Result<()> {
             _ => warn!("actor did not stop in time"),
         }
     }
+    // Stats published just before the learner returned are still on their way.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    cur_stop.store(true, Ordering::Relaxed);
     match tokio::time::timeout(Duration::from_secs(10), cur_task).await {
         Ok(Ok(Ok(c))) => info!(
             alpha = c.alpha(),
