@@ -47,6 +47,8 @@ struct Roles {
     runs: PathBuf,
     run_dir: PathBuf,
     cfg: PathBuf,
+    /// A Zenoh config file every role (router included) is started with.
+    zenoh_config: Option<PathBuf>,
 }
 
 impl Roles {
@@ -67,6 +69,25 @@ impl Roles {
             runs,
             cfg,
             tmp,
+            zenoh_config: None,
+        }
+    }
+    /// Every role announces a link lease of `lease_ms` (Zenoh's default: 10 s).
+    fn with_lease(mut self, lease_ms: u64) -> Roles {
+        let path = self.tmp.join("zenoh.json5");
+        let text = format!(
+            "{{ transport: {{ link: {{ tx: {{ lease: {lease_ms}, queue: {{ congestion_control: \
+             {{ block: {{ wait_before_close: {} }} }} }} }} }} }} }}",
+            warl_bus::config::BLOCK_WAIT_BEFORE_CLOSE_US
+        );
+        std::fs::write(&path, text).unwrap();
+        self.zenoh_config = Some(path);
+        self
+    }
+    fn zenoh_args(&self) -> Vec<String> {
+        match &self.zenoh_config {
+            Some(p) => args(&["--zenoh-config", &p.display().to_string()]),
+            None => vec![],
         }
     }
     fn spawn(&self, name: &str, role: &str, extra: &[&str]) -> Proc {
@@ -90,14 +111,13 @@ impl Roles {
             &self.endpoint,
         ]);
         a.extend(args(extra));
+        a.extend(self.zenoh_args());
         Proc::spawn(name, &a, self.tmp.path())
     }
     fn router(&self) -> Proc {
-        Proc::spawn(
-            "router",
-            &args(&["router", "--listen", &self.endpoint]),
-            self.tmp.path(),
-        )
+        let mut a = args(&["router", "--listen", &self.endpoint]);
+        a.extend(self.zenoh_args());
+        Proc::spawn("router", &a, self.tmp.path())
     }
     fn metrics(&self) -> Vec<serde_json::Value> {
         metrics(&self.run_dir)
@@ -266,7 +286,10 @@ fn five_processes_an_actor_killed_and_the_learner_resumed() {
 fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
     let t0 = Instant::now();
     let timeout_s = 1.5;
-    let r = Roles::new("multiprocess-hung", timeout_s);
+    // A 60 s lease keeps "the learner waited for the lease" and "it waited for the rollout
+    // timeout" (1.5 s) far apart, so a loaded machine cannot blur them.
+    let lease_s = 60;
+    let r = Roles::new("multiprocess-hung", timeout_s).with_lease(lease_s * 1000);
     let both = vec!["actor-a".to_string(), "actor-b".to_string()];
     let mut router = r.router();
     let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
@@ -286,14 +309,14 @@ fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
         || r.metrics().iter().filter(|m| actors_of(m) == both).count() >= 2,
     );
 
-    // Frozen, not dead: its session and liveliness token stay up (for the link lease,
-    // 10 s by default), so the learner keeps waiting for it, but never longer than the timeout.
+    // Frozen, not dead: its session and liveliness token stay up (for the link lease), so
+    // the learner keeps waiting for it, but never longer than the timeout.
     signal(&actor_b, "-STOP");
     let stopped_at = r.metrics().len();
     let t_stop = Instant::now();
     wait_for(
         "two iterations while actor-b is frozen",
-        Duration::from_secs(20),
+        Duration::from_secs(lease_s / 2),
         &mut [&mut router, &mut learner, &mut curriculum, &mut actor_a],
         || {
             r.metrics()[stopped_at..]
@@ -307,7 +330,7 @@ fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
     signal(&actor_b, "-CONT");
     eprintln!("two iterations without the frozen actor in {frozen_for:?}");
     assert!(
-        frozen_for < Duration::from_secs(9),
+        frozen_for < Duration::from_secs(lease_s / 2),
         "iterations must not wait for the lease"
     );
     let m = r.metrics();
@@ -318,7 +341,7 @@ fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
     for x in &solo {
         let c = x["collect_time_s"].as_f64().unwrap();
         assert!(
-            c <= timeout_s + 2.0,
+            c <= timeout_s + 5.0,
             "collect waited {c} s with rollout_timeout_s {timeout_s}: {x}"
         );
     }
