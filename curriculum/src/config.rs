@@ -264,7 +264,10 @@ pub struct CurriculumConfig {
     pub replay_ramp_hold_iterations: u64,
     /// Not in the paper: each step of the replay ramp whose gate passed doubles the next
     /// step, up to this many times the base step `(1 - sigma) / replay_ramp_iterations`; a
-    /// gate that fails (success < gamma once the hold is over) resets it to the base step.
+    /// gate that fails (success < gamma once the hold is over) resets it to the base step,
+    /// and if the step it judged was a grown one, undoes that step and caps the factor for
+    /// the rest of the phase at half of it (r4 at alpha 0.086: a 16 x step, 0.925 -> 0.845,
+    /// dropped success from 0.8 to 0.3 and the phase sat at ~0.45 for 50 iterations).
     /// Why: with the hold, a fixed-step ramp makes every adaptation last at least
     /// `replay_ramp_iterations * (hold + 1)` iterations (240 at 40 and 5), and at HurdleJump's
     /// middle alphas success never dipped below gamma during the ramp (r4, alpha 0.64-0.33:

@@ -207,6 +207,24 @@ pub struct CurriculumSnapshot {
     /// (read as 1).
     #[serde(default = "one", skip_serializing_if = "is_one")]
     ramp_step_factor: u64,
+    /// The scale before the last step, kept while that step was larger than the base step
+    /// and its gate has not been looked at: a failed gate goes back to it. Absent: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ramp_revert: Option<RampRevert>,
+    /// Largest step factor for the rest of the phase: `replay_ramp_max_step_factor` until a
+    /// revert, then half the factor of the step that failed. Absent: the config's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ramp_factor_cap: Option<u64>,
+}
+
+/// A grown ramp step whose gate is still to come (see `replay_ramp_max_step_factor`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RampRevert {
+    /// Replay scale before the step.
+    scale: f64,
+    /// Its step factor (> 1).
+    step_factor: u64,
 }
 
 fn one() -> u64 {
@@ -272,6 +290,8 @@ impl SwitchingCurriculum {
                 replay_scale: None,
                 ramp_hold_left: 0,
                 ramp_step_factor: 1,
+                ramp_revert: None,
+                ramp_factor_cap: None,
             },
         })
     }
@@ -351,7 +371,9 @@ impl SwitchingCurriculum {
             || !s.config.mode.uses_adaptation()
             || saved_updates_in_phase >= s.config.min_saved_updates;
         let sigma = s.config.sigma;
-        let ramp_done = s.phase != Phase::Adaptation || s.replay_scale.is_none_or(|k| k <= sigma);
+        // A grown last step is done only once its gate has passed.
+        let ramp_done = s.phase != Phase::Adaptation
+            || (s.replay_scale.is_none_or(|k| k <= sigma) && s.ramp_revert.is_none());
         let converged = match (zeta, s.delta_zeta) {
             (Some(z), Some(dz)) => {
                 z >= s.config.gamma
@@ -370,16 +392,39 @@ impl SwitchingCurriculum {
             if s.ramp_hold_left > 0 {
                 s.ramp_hold_left -= 1;
             } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
-                let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
-                let k = s.replay_scale.unwrap_or(sigma) - base * s.ramp_step_factor as f64;
-                // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
-                s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
-                s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
-                s.ramp_step_factor = s
-                    .ramp_step_factor
-                    .saturating_mul(2)
-                    .min(s.config.replay_ramp_max_step_factor);
+                let cap = s
+                    .ramp_factor_cap
+                    .unwrap_or(s.config.replay_ramp_max_step_factor);
+                let f = s.ramp_step_factor.min(cap);
+                let before = s.replay_scale.unwrap_or(sigma);
+                if before > sigma {
+                    let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
+                    let k = before - base * f as f64;
+                    // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
+                    s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+                    s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+                    s.ramp_step_factor = f.saturating_mul(2).min(cap);
+                    s.ramp_revert = (f > 1).then_some(RampRevert {
+                        scale: before,
+                        step_factor: f,
+                    });
+                } else {
+                    // The grown step that reached sigma passed its gate.
+                    s.ramp_revert = None;
+                }
             } else if iteration_success.is_some() {
+                // A grown step the policy did not keep up with is undone, and the steps of
+                // this phase stay below it; a base step is not (the gate simply waits).
+                if let Some(rv) = s.ramp_revert.take() {
+                    s.replay_scale = Some(rv.scale);
+                    s.ramp_factor_cap = Some((rv.step_factor / 2).max(1));
+                    s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+                    tracing::info!(
+                        back_to = rv.scale,
+                        step_factor = rv.step_factor,
+                        "replay ramp: grown step failed its gate, reverted"
+                    );
+                }
                 s.ramp_step_factor = 1;
             }
         }
@@ -472,6 +517,8 @@ impl SwitchingCurriculum {
             (to == Phase::Adaptation && s.config.replay_ramp_iterations > 0).then_some(1.0);
         s.ramp_hold_left = 0;
         s.ramp_step_factor = 1;
+        s.ramp_revert = None;
+        s.ramp_factor_cap = None;
         s.phase_iterations = 0;
         s.phase_serial += 1;
         s.zeta_tracker = ZetaTracker::default();
@@ -729,6 +776,34 @@ fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
                 s.ramp_step_factor, s.config.replay_ramp_max_step_factor
             ),
         ));
+    }
+    if let Some(rv) = s.ramp_revert {
+        let now = s.replay_scale.unwrap_or(f64::NAN);
+        if !(rv.scale.is_finite() && rv.scale > now && rv.scale <= 1.0)
+            || rv.step_factor < 2
+            || rv.step_factor > s.config.replay_ramp_max_step_factor
+        {
+            return Err(state_err(
+                "ramp_revert",
+                format!(
+                    "scale {} / step_factor {} needs a ramping adaptation phase, a scale in \
+                     (replay_scale, 1] and a factor in [2, replay_ramp_max_step_factor = {}]",
+                    rv.scale, rv.step_factor, s.config.replay_ramp_max_step_factor
+                ),
+            ));
+        }
+    }
+    if let Some(cap) = s.ramp_factor_cap {
+        if cap == 0 || cap > s.config.replay_ramp_max_step_factor || s.replay_scale.is_none() {
+            return Err(state_err(
+                "ramp_factor_cap",
+                format!(
+                    "{cap} needs a ramping adaptation phase and a value in [1, \
+                     replay_ramp_max_step_factor = {}]",
+                    s.config.replay_ramp_max_step_factor
+                ),
+            ));
+        }
     }
     if s.phase_iterations > s.iteration {
         return Err(state_err(

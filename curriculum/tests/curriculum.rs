@@ -208,11 +208,13 @@ fn replay_ramp_hold_skips_the_gate_after_each_step() {
 }
 
 #[test]
-fn replay_ramp_step_doubles_while_the_gate_passes() {
+fn replay_ramp_step_doubles_while_the_gate_passes_and_reverts_when_it_fails() {
     // replay_ramp_iterations 8 (base step 0.025 with sigma 0.8), max factor 4, no hold: each
-    // passed gate steps by the current factor and doubles it (1, 2, 4, 4, ...); a failed gate
-    // keeps the scale and resets the factor to 1; the last step stops at sigma. The factor
-    // survives a save/load and is rejected by name when larger than the config allows.
+    // passed gate steps by the current factor and doubles it (1, 2, 4); a gate that fails
+    // after a grown step goes back to the scale before it and caps the phase's factor at half
+    // of it; a failed base step only waits. The last step stops at sigma, and a grown one
+    // must pass its gate there before the phase may converge. The state survives a
+    // save/load, and bad values are rejected by name.
     let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
     let config = CurriculumConfig {
         replay_ramp_iterations: 8,
@@ -229,44 +231,66 @@ fn replay_ramp_step_doubles_while_the_gate_passes() {
         WrenchSource::Replay { scale } => scale,
         other => panic!("expected a replay, got {other:?}"),
     };
+    let run = |cur: &mut SwitchingCurriculum, script: &[(u32, f64)]| {
+        for (i, &(succ, want)) in script.iter().enumerate() {
+            assert!(iteration(cur, 10, succ, None).is_none(), "iteration {i}");
+            assert!(
+                (scale(cur) - want).abs() < 1e-9,
+                "iteration {i}: {} (want {want})",
+                scale(cur)
+            );
+        }
+    };
     assert_eq!(scale(&cur), 1.0);
     // (successes of 10, scale after the iteration)
-    let script = [
-        (10, 0.975), // step 1 x 0.025, factor -> 2
-        (10, 0.925), // step 2 x, factor -> 4
-        (3, 0.925),  // gate fails: no step, factor -> 1
-        (10, 0.9),   // step 1 x, factor -> 2
-        (10, 0.85),  // step 2 x, factor -> 4
-    ];
-    for (i, (succ, want)) in script.into_iter().enumerate() {
-        assert!(
-            iteration(&mut cur, 10, succ, None).is_none(),
-            "iteration {i}"
-        );
-        assert!(
-            (scale(&cur) - want).abs() < 1e-9,
-            "iteration {i}: {}",
-            scale(&cur)
-        );
-    }
+    run(
+        &mut cur,
+        &[
+            (10, 0.975), // step 1 x 0.025, factor -> 2
+            (10, 0.925), // step 2 x, factor -> 4
+            (10, 0.825), // step 4 x
+            (3, 0.925),  // gate fails after a 4 x step: back to 0.925, factor cap 2
+            (3, 0.925),  // a failed base-step gate only waits
+            (10, 0.9),   // step 1 x, factor -> 2
+            (10, 0.85),  // step 2 x (the cap)
+        ],
+    );
     let text = serde_json::to_string(&cur).unwrap();
-    assert!(text.contains("\"ramp_step_factor\":4"), "{text}");
-    let mut back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
-    // 4 x 0.025 = 0.1 would pass sigma: the scale stops at 0.8, and the phase converges next.
-    assert!(iteration(&mut back, 10, 10, None).is_none());
-    assert!((scale(&back) - 0.8).abs() < 1e-9, "{}", scale(&back));
+    assert!(text.contains("\"ramp_factor_cap\":2"), "{text}");
+    let back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
+    // A failure now goes back to 0.9 and leaves base steps only (cap 1).
+    let mut failed = back.clone();
+    run(&mut failed, &[(3, 0.9), (10, 0.875), (10, 0.85)]);
+    // Passing: 2 x 0.025 reaches sigma; that grown step must pass its gate (one more
+    // iteration) before the phase converges.
+    let mut back = back;
+    run(&mut back, &[(10, 0.8), (10, 0.8)]);
     let t = iteration(&mut back, 10, 10, None).expect("converges at sigma");
     assert_eq!(t.from, Phase::Adaptation);
     // The next adaptation starts again at 1.0 with the base step.
     while back.phase() != Phase::Adaptation {
         iteration(&mut back, 10, 10, Some(&w));
     }
-    iteration(&mut back, 10, 10, None);
-    assert!((scale(&back) - 0.975).abs() < 1e-9, "{}", scale(&back));
+    run(&mut back, &[(10, 0.975), (10, 0.925)]);
     // Bad values, by name.
-    let bad = text.replace("\"ramp_step_factor\":4", "\"ramp_step_factor\":8");
-    let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
-    assert!(err.to_string().contains("ramp_step_factor"), "{err}");
+    for (from, to, name) in [
+        (
+            "\"ramp_factor_cap\":2",
+            "\"ramp_factor_cap\":8",
+            "ramp_factor_cap",
+        ),
+        (
+            "\"ramp_step_factor\":2",
+            "\"ramp_step_factor\":8",
+            "ramp_step_factor",
+        ),
+        ("\"scale\":0.9,", "\"scale\":0.5,", "ramp_revert"),
+    ] {
+        let bad = text.replace(from, to);
+        assert_ne!(bad, text, "{from}");
+        let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
+        assert!(err.to_string().contains(name), "{err}");
+    }
     for bad in [
         CurriculumConfig {
             replay_ramp_max_step_factor: 0,
