@@ -235,6 +235,54 @@ fn is_one(v: &u64) -> bool {
     *v == 1
 }
 
+/// One iteration of the replay ramp of an adaptation phase that is still ramping.
+///
+/// The replay ramp moves only while the policy keeps up with it: this iteration's own
+/// success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
+/// 5 steps past the point where success had halved), and only once the episodes that
+/// report it started under the current scale (the hold).
+fn ramp_gate(s: &mut CurriculumSnapshot, iteration_success: Option<f64>) {
+    let sigma = s.config.sigma;
+    if s.ramp_hold_left > 0 {
+        s.ramp_hold_left -= 1;
+    } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
+        let cap = s
+            .ramp_factor_cap
+            .unwrap_or(s.config.replay_ramp_max_step_factor);
+        let f = s.ramp_step_factor.min(cap);
+        let before = s.replay_scale.unwrap_or(sigma);
+        if before > sigma {
+            let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
+            let k = before - base * f as f64;
+            // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
+            s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+            s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+            s.ramp_step_factor = f.saturating_mul(2).min(cap);
+            s.ramp_revert = (f > 1).then_some(RampRevert {
+                scale: before,
+                step_factor: f,
+            });
+        } else {
+            // The grown step that reached sigma passed its gate.
+            s.ramp_revert = None;
+        }
+    } else if iteration_success.is_some() {
+        // A grown step the policy did not keep up with is undone, and the steps of
+        // this phase stay below it; a base step is not (the gate simply waits).
+        if let Some(rv) = s.ramp_revert.take() {
+            s.replay_scale = Some(rv.scale);
+            s.ramp_factor_cap = Some((rv.step_factor / 2).max(1));
+            s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
+            tracing::info!(
+                back_to = rv.scale,
+                step_factor = rv.step_factor,
+                "replay ramp: grown step failed its gate, reverted"
+            );
+        }
+        s.ramp_step_factor = 1;
+    }
+}
+
 fn is_zero(v: &u64) -> bool {
     *v == 0
 }
@@ -384,49 +432,8 @@ impl SwitchingCurriculum {
             }
             _ => false,
         };
-        // The replay ramp moves only while the policy keeps up with it: this iteration's own
-        // success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
-        // 5 steps past the point where success had halved), and only once the episodes that
-        // report it started under the current scale (the hold).
         if s.phase == Phase::Adaptation && !ramp_done {
-            if s.ramp_hold_left > 0 {
-                s.ramp_hold_left -= 1;
-            } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
-                let cap = s
-                    .ramp_factor_cap
-                    .unwrap_or(s.config.replay_ramp_max_step_factor);
-                let f = s.ramp_step_factor.min(cap);
-                let before = s.replay_scale.unwrap_or(sigma);
-                if before > sigma {
-                    let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
-                    let k = before - base * f as f64;
-                    // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
-                    s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
-                    s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
-                    s.ramp_step_factor = f.saturating_mul(2).min(cap);
-                    s.ramp_revert = (f > 1).then_some(RampRevert {
-                        scale: before,
-                        step_factor: f,
-                    });
-                } else {
-                    // The grown step that reached sigma passed its gate.
-                    s.ramp_revert = None;
-                }
-            } else if iteration_success.is_some() {
-                // A grown step the policy did not keep up with is undone, and the steps of
-                // this phase stay below it; a base step is not (the gate simply waits).
-                if let Some(rv) = s.ramp_revert.take() {
-                    s.replay_scale = Some(rv.scale);
-                    s.ramp_factor_cap = Some((rv.step_factor / 2).max(1));
-                    s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
-                    tracing::info!(
-                        back_to = rv.scale,
-                        step_factor = rv.step_factor,
-                        "replay ramp: grown step failed its gate, reverted"
-                    );
-                }
-                s.ramp_step_factor = 1;
-            }
+            ramp_gate(s, iteration_success);
         }
         let capped = s
             .config
