@@ -275,6 +275,16 @@ pub struct CurriculumConfig {
     /// the policy, set the pace. Where the policy struggles the step stays at the base.
     /// 1: a fixed step. >= 1.
     pub replay_ramp_max_step_factor: u64,
+    /// Not in the paper: the last adaptation phase (the one at alpha <= epsilon, after
+    /// which the curriculum is done) ramps the replayed W_saved down to 0 instead of to
+    /// sigma, with the same gate, hold and step growth, and cannot converge before the
+    /// scale is 0. Why: Algorithm 1 returns pi_j after an adaptation that still replays
+    /// sigma * W_saved, and the policy is then evaluated with no wrench at all; in r4 the
+    /// joint policy at alpha 0.0115 succeeded in 0.75 of goal episodes with 0.8 W_saved,
+    /// 0.37 with 0.5 and 0.01 with none (W_saved was still ~20 N of lift for 0.7 s, a
+    /// vertical impulse of ~1 m/s on the 15 kg Go2). Needs `replay_ramp_iterations > 0`.
+    /// false: the paper's rule.
+    pub final_replay_to_zero: bool,
 }
 
 impl Default for CurriculumConfig {
@@ -296,6 +306,7 @@ impl Default for CurriculumConfig {
             replay_ramp_iterations: 0,
             replay_ramp_hold_iterations: 0,
             replay_ramp_max_step_factor: 1,
+            final_replay_to_zero: false,
         }
     }
 }
@@ -347,6 +358,12 @@ impl CurriculumConfig {
                     "{} needs replay_ramp_iterations > 0 (there is no ramp to speed up)",
                     self.replay_ramp_max_step_factor
                 ),
+            ));
+        }
+        if self.final_replay_to_zero && self.replay_ramp_iterations == 0 {
+            return Err(config_err(
+                "final_replay_to_zero",
+                "needs replay_ramp_iterations > 0 (the ramp is what lowers the scale to 0)",
             ));
         }
         if self.max_phase_iterations == Some(0) {

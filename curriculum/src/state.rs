@@ -194,7 +194,8 @@ pub struct CurriculumSnapshot {
     last_transition: Option<Transition>,
     buffer: WrenchBuffer,
     /// Scale of the replayed W_saved in the adaptation phase: sigma, or on its way down
-    /// from 1 to sigma with `replay_ramp_iterations` ([`CurriculumConfig`]). Absent in
+    /// from 1 to sigma (to 0 in the last adaptation with `final_replay_to_zero`) with
+    /// `replay_ramp_iterations` ([`CurriculumConfig`]). Absent in
     /// files written before the ramp existed (read as sigma).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     replay_scale: Option<f64>,
@@ -241,8 +242,19 @@ fn is_one(v: &u64) -> bool {
 /// success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
 /// 5 steps past the point where success had halved), and only once the episodes that
 /// report it started under the current scale (the hold).
+/// Lowest replay scale of the current adaptation's ramp: sigma (Algorithm 1 line 16), or 0
+/// in the last adaptation with `final_replay_to_zero`.
+fn ramp_floor(s: &CurriculumSnapshot) -> f64 {
+    if s.config.final_replay_to_zero && s.alpha <= s.config.epsilon {
+        0.0
+    } else {
+        s.config.sigma
+    }
+}
+
 fn ramp_gate(s: &mut CurriculumSnapshot, iteration_success: Option<f64>) {
     let sigma = s.config.sigma;
+    let floor = ramp_floor(s);
     if s.ramp_hold_left > 0 {
         s.ramp_hold_left -= 1;
     } else if iteration_success.is_some_and(|r| r >= s.config.gamma) {
@@ -251,11 +263,11 @@ fn ramp_gate(s: &mut CurriculumSnapshot, iteration_success: Option<f64>) {
             .unwrap_or(s.config.replay_ramp_max_step_factor);
         let f = s.ramp_step_factor.min(cap);
         let before = s.replay_scale.unwrap_or(sigma);
-        if before > sigma {
+        if before > floor {
             let base = (1.0 - sigma) / s.config.replay_ramp_iterations.max(1) as f64;
             let k = before - base * f as f64;
-            // Within rounding of sigma counts as sigma (no 41st step of 1e-17).
-            s.replay_scale = Some(if k <= sigma + 1e-9 { sigma } else { k });
+            // Within rounding of the floor counts as the floor (no 41st step of 1e-17).
+            s.replay_scale = Some(if k <= floor + 1e-9 { floor } else { k });
             s.ramp_hold_left = s.config.replay_ramp_hold_iterations;
             s.ramp_step_factor = f.saturating_mul(2).min(cap);
             s.ramp_revert = (f > 1).then_some(RampRevert {
@@ -263,7 +275,7 @@ fn ramp_gate(s: &mut CurriculumSnapshot, iteration_success: Option<f64>) {
                 step_factor: f,
             });
         } else {
-            // The grown step that reached sigma passed its gate.
+            // The grown step that reached the floor passed its gate.
             s.ramp_revert = None;
         }
     } else if iteration_success.is_some() {
@@ -418,10 +430,10 @@ impl SwitchingCurriculum {
         let saved_ready = s.phase != Phase::JointWrench
             || !s.config.mode.uses_adaptation()
             || saved_updates_in_phase >= s.config.min_saved_updates;
-        let sigma = s.config.sigma;
+        let floor = ramp_floor(s);
         // A grown last step is done only once its gate has passed.
         let ramp_done = s.phase != Phase::Adaptation
-            || (s.replay_scale.is_none_or(|k| k <= sigma) && s.ramp_revert.is_none());
+            || (s.replay_scale.is_none_or(|k| k <= floor) && s.ramp_revert.is_none());
         let converged = match (zeta, s.delta_zeta) {
             (Some(z), Some(dz)) => {
                 z >= s.config.gamma
@@ -562,7 +574,8 @@ impl SwitchingCurriculum {
     }
 
     /// Scale of the replayed W_saved now: sigma (Algorithm 1 line 16), or between 1 and
-    /// sigma while an adaptation phase ramps down (`replay_ramp_iterations`).
+    /// sigma while an adaptation phase ramps down (`replay_ramp_iterations`; down to 0 in
+    /// the last one with `final_replay_to_zero`).
     pub fn replay_scale(&self) -> f64 {
         self.s.replay_scale.unwrap_or(self.s.config.sigma)
     }
@@ -751,12 +764,13 @@ fn validate_snapshot(s: &CurriculumSnapshot) -> Result<()> {
         }
     }
     if let Some(k) = s.replay_scale {
-        if s.phase != Phase::Adaptation || !(k.is_finite() && k >= s.config.sigma && k <= 1.0) {
+        let floor = ramp_floor(s);
+        if s.phase != Phase::Adaptation || !(k.is_finite() && k >= floor && k <= 1.0) {
             return Err(state_err(
                 "replay_scale",
                 format!(
-                    "{k} needs phase adaptation and a value in [sigma, 1] = [{}, 1]",
-                    s.config.sigma
+                    "{k} needs phase adaptation and a value in [{floor}, 1] (sigma, or 0 in \
+                     the last adaptation with final_replay_to_zero)"
                 ),
             ));
         }

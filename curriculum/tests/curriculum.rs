@@ -818,3 +818,84 @@ fn paper_scale_phase_length_matches_the_paper() {
         assert!(phase_len(DeltaZetaUnit::PerIteration, seed * 7919).is_none_or(|m| m > 150));
     }
 }
+
+#[test]
+fn final_replay_to_zero_ramps_the_last_adaptation_down_to_no_wrench() {
+    // sigma 0.8, epsilon 0.7: the first adaptation (alpha 0.8) ramps to sigma, the second
+    // (alpha 0.64 <= epsilon, the last one) to 0 with the flag, to sigma without it. Base
+    // step (1 - 0.8) / 2 = 0.1, fixed, no hold; every gate passes.
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let config = |final_replay_to_zero: bool| CurriculumConfig {
+        epsilon: 0.7,
+        replay_ramp_iterations: 2,
+        final_replay_to_zero,
+        delta: 1.0,
+        ..fast(Mode::Warl)
+    };
+    // (alpha, replay scale) after each adaptation iteration, until Done.
+    let trace = |cur: &mut SwitchingCurriculum| {
+        let mut out = Vec::new();
+        while cur.phase() != Phase::Done {
+            let adapting = cur.phase() == Phase::Adaptation;
+            let alpha = cur.alpha();
+            let scale = cur.replay_scale();
+            iteration(cur, 10, 10, if adapting { None } else { Some(&w) });
+            if adapting {
+                out.push((alpha, scale));
+            }
+            assert!(out.len() < 100, "never done: {out:?}");
+        }
+        out
+    };
+    let scales = |t: &[(f64, f64)], alpha: f64| -> Vec<f64> {
+        t.iter()
+            .filter(|(a, _)| (a - alpha).abs() < 1e-12)
+            .map(|&(_, k)| (k * 1e6).round() / 1e6)
+            .collect()
+    };
+    let paper = trace(&mut SwitchingCurriculum::new(config(false)).unwrap());
+    assert_eq!(scales(&paper, 0.8), [1.0, 0.9, 0.8]);
+    assert_eq!(scales(&paper, 0.64), [1.0, 0.9, 0.8]);
+
+    let mut cur = SwitchingCurriculum::new(config(true)).unwrap();
+    let out = trace(&mut cur.clone());
+    assert_eq!(
+        scales(&out, 0.8),
+        [1.0, 0.9, 0.8],
+        "not the last adaptation"
+    );
+    let want: Vec<f64> = (0..=10).map(|i| (10 - i) as f64 / 10.0).collect();
+    assert_eq!(scales(&out, 0.64), want, "the last adaptation ends at 0");
+
+    // Mid-ramp below sigma in the last adaptation: saved, loaded, and still going down;
+    // the same scale in an adaptation that is not the last one is rejected by name.
+    while !(cur.phase() == Phase::Adaptation && cur.alpha() < 0.7) {
+        iteration(&mut cur, 10, 10, Some(&w));
+    }
+    for _ in 0..5 {
+        iteration(&mut cur, 10, 10, None);
+    }
+    assert!(
+        (cur.replay_scale() - 0.5).abs() < 1e-9,
+        "{}",
+        cur.replay_scale()
+    );
+    let text = serde_json::to_string(&cur).unwrap();
+    let mut back: SwitchingCurriculum = serde_json::from_str(&text).unwrap();
+    iteration(&mut back, 10, 10, None);
+    assert!((back.replay_scale() - 0.4).abs() < 1e-9);
+    let bad = text.replace(
+        "\"final_replay_to_zero\":true",
+        "\"final_replay_to_zero\":false",
+    );
+    assert_ne!(bad, text);
+    let err = serde_json::from_str::<SwitchingCurriculum>(&bad).unwrap_err();
+    assert!(err.to_string().contains("replay_scale"), "{err}");
+
+    let err = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_iterations: 0,
+        ..config(true)
+    })
+    .unwrap_err();
+    assert!(err.to_string().contains("final_replay_to_zero"), "{err}");
+}
