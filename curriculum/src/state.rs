@@ -71,12 +71,13 @@ pub enum WrenchSource {
         alpha: f64,
     },
     /// `scale * W_saved(t)`, `scale = sigma` (Algorithm 1 line 16; with
-    /// `replay_ramp_iterations` it ramps from 1 down to sigma): the saved sequences hold
+    /// `replay_ramp_iterations` it ramps from 1 down to sigma, or to 0 in the last
+    /// adaptation with `final_replay_to_zero`): the saved sequences hold
     /// the wrench actually applied at the previous alpha, so after `alpha <- sigma alpha`
     /// this is the raw wrench times the new alpha. t is the policy step in the episode;
     /// `W_saved(t)` is zero beyond its length.
     Replay {
-        /// sigma (or the ramp's current value).
+        /// sigma (or the ramp's current value, down to 0 with `final_replay_to_zero`).
         scale: f64,
     },
     /// No wrench (curriculum done, or Baseline).
@@ -236,12 +237,6 @@ fn is_one(v: &u64) -> bool {
     *v == 1
 }
 
-/// One iteration of the replay ramp of an adaptation phase that is still ramping.
-///
-/// The replay ramp moves only while the policy keeps up with it: this iteration's own
-/// success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
-/// 5 steps past the point where success had halved), and only once the episodes that
-/// report it started under the current scale (the hold).
 /// Lowest replay scale of the current adaptation's ramp: sigma (Algorithm 1 line 16), or 0
 /// in the last adaptation with `final_replay_to_zero`.
 fn ramp_floor(s: &CurriculumSnapshot) -> f64 {
@@ -252,6 +247,12 @@ fn ramp_floor(s: &CurriculumSnapshot) -> f64 {
     }
 }
 
+/// One iteration of the replay ramp of an adaptation phase that is still ramping.
+///
+/// The replay ramp moves only while the policy keeps up with it: this iteration's own
+/// success rate, not zeta, whose EMA lags by ~300 episodes (on HurdleJump the ramp ran
+/// 5 steps past the point where success had halved), and only once the episodes that
+/// report it started under the current scale (the hold).
 fn ramp_gate(s: &mut CurriculumSnapshot, iteration_success: Option<f64>) {
     let sigma = s.config.sigma;
     let floor = ramp_floor(s);

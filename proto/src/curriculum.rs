@@ -48,7 +48,9 @@ pub struct CurriculumState {
     pub cap_fired: bool,
     /// Training mode name (e.g. full WARL or a baseline).
     pub mode: String,
-    /// Scale of the replayed saved wrench in the adaptation phase (sigma, Algorithm 1).
+    /// Scale of the replayed saved wrench in the adaptation phase (sigma, Algorithm 1; on
+    /// the replay ramp between 1 and sigma, or 0 in the last adaptation with
+    /// `final_replay_to_zero`).
     pub replay_scale: f32,
 }
 
