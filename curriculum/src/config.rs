@@ -248,8 +248,8 @@ pub struct CurriculumConfig {
     /// Not in the paper: an adaptation phase starts replaying `1.0 * W_saved` instead of
     /// `sigma * W_saved` and lowers the scale by `(1 - sigma) / replay_ramp_iterations` at
     /// each iteration whose own success rate is >= gamma, down to sigma (to 0 in the last
-    /// adaptation with `final_replay_to_zero`); the phase cannot
-    /// converge before the scale is sigma. Why: the replay is brittle (a HurdleJump policy
+    /// adaptation with `final_replay_to_zero`); the phase cannot converge before the scale
+    /// is there. Why: the replay is brittle (a HurdleJump policy
     /// that succeeds with all of W_saved fails with 90 % of it), so the paper's step to
     /// sigma drops success to ~0 at the start of every adaptation, and at alpha ~0.04 the
     /// policy stopped trying to jump (the collision penalty wins) instead of recovering.

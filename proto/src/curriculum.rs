@@ -49,7 +49,7 @@ pub struct CurriculumState {
     /// Training mode name (e.g. full WARL or a baseline).
     pub mode: String,
     /// Scale of the replayed saved wrench in the adaptation phase (sigma, Algorithm 1; on
-    /// the replay ramp between 1 and sigma, or 0 in the last adaptation with
+    /// the replay ramp from 1 down to sigma, or down to 0 in the last adaptation with
     /// `final_replay_to_zero`).
     pub replay_scale: f32,
 }
