@@ -98,7 +98,7 @@ pub async fn train(a: TrainArgs) -> Result<()> {
             plan.run
         );
     }
-    plan.write_snapshot(&a.run.robot, &a.run.task)?;
+    plan.write_snapshot(&a.run.robot, &a.run.task, resume)?;
     let shutdown = shutdown_on_signals();
     // The embedded default: a router on a free loopback port, every role a client of it.
     let router = warl_bus::router(&["tcp/127.0.0.1:0".to_string()]).await?;
@@ -218,7 +218,7 @@ pub async fn learner(a: LearnerArgs) -> Result<()> {
             plan.run
         );
     }
-    plan.write_snapshot(&a.run.robot, &a.run.task)?;
+    plan.write_snapshot(&a.run.robot, &a.run.task, a.resume)?;
     let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
     let r = warl_learner::service::run_learner(s, plan.learner_config(a.resume), stop, |m| {

@@ -335,14 +335,31 @@ impl Plan {
         }
     }
     /// Config snapshot written into the run directory.
-    pub fn write_snapshot(&self, robot: &str, task: &str) -> Result<()> {
+    ///
+    /// On a resume the `[curriculum]` section is the one persisted in `curriculum.json`
+    /// (where there is one), because the curriculum service continues with that and ignores
+    /// this invocation's: a snapshot of the flags and files alone claimed settings the run
+    /// did not use.
+    pub fn write_snapshot(&self, robot: &str, task: &str, resume: bool) -> Result<()> {
         std::fs::create_dir_all(&self.run_dir)
             .with_context(|| format!("creating {}", self.run_dir.display()))?;
-        let mut t = toml::to_string_pretty(&self.train)?;
-        t = format!(
-            "# warl run `{}`: robot `{robot}`, task `{task}`\n{t}",
+        let mut train = self.train.clone();
+        let mut header = format!(
+            "# warl run `{}`: robot `{robot}`, task `{task}`\n",
             self.run
         );
+        let persisted = self.run_dir.join("curriculum.json");
+        if resume && persisted.exists() {
+            let c = warl_curriculum::SwitchingCurriculum::load(&persisted)
+                .with_context(|| format!("reading {}", persisted.display()))?;
+            train.curriculum = c.config().clone();
+            header.push_str(&format!(
+                "# resumed at iteration {}: [curriculum] is the persisted one (curriculum.json), \
+                 which the run continues with; the other sections are this invocation's\n",
+                c.iteration()
+            ));
+        }
+        let t = format!("{header}{}", toml::to_string_pretty(&train)?);
         let p = self.run_dir.join("config.toml");
         std::fs::write(&p, t).with_context(|| format!("writing {}", p.display()))?;
         let meta = serde_json::json!({"robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims});

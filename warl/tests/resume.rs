@@ -35,16 +35,23 @@ fn resume_continues_iteration_lr_and_curriculum() {
     let cfg = train_config(tmp.path(), "train.toml", &over)
         .display()
         .to_string();
+    // The resume's own config asks for another gamma: the curriculum ignores it and goes on
+    // with its persisted one, and the run's config.toml must say so.
+    let mut over2 = over.clone();
+    over2.push(("curriculum.gamma", toml::Value::Float(0.55)));
+    let cfg2 = train_config(tmp.path(), "train2.toml", &over2)
+        .display()
+        .to_string();
     let runs = tmp.join("runs").display().to_string();
     let run_dir = tmp.join("runs/r");
-    let train = |first: &[&str], iterations: &str| {
+    let train = |first: &[&str], iterations: &str, cfg: &str| {
         let mut a = args(&["train"]);
         a.extend(args(first));
         a.extend(args(&[
             "--runs-dir",
             &runs,
             "--config",
-            &cfg,
+            cfg,
             "--iterations",
             iterations,
             "--envs",
@@ -59,7 +66,7 @@ fn resume_continues_iteration_lr_and_curriculum() {
     };
 
     // 1. Three iterations.
-    let r = train(&["--run", "r"], "3");
+    let r = train(&["--run", "r"], "3", &cfg);
     assert!(r.status.success(), "first run failed:\n{}", r.stderr);
     let m1 = metrics(&run_dir);
     assert_eq!(m1.len(), 3);
@@ -80,7 +87,7 @@ fn resume_continues_iteration_lr_and_curriculum() {
     eprintln!("run 1: {:?}", r.wall);
 
     // 2. A fresh run on the same directory is refused and leaves it untouched.
-    let r = train(&["--run", "r"], "6");
+    let r = train(&["--run", "r"], "6", &cfg);
     assert!(
         !r.status.success(),
         "a fresh train over checkpoints must fail"
@@ -91,7 +98,7 @@ fn resume_continues_iteration_lr_and_curriculum() {
     assert_eq!(read_json(&run_dir.join("checkpoints/latest.json")), ck1);
 
     // 3. Resume to six iterations.
-    let r = train(&["--resume", "r"], "6");
+    let r = train(&["--resume", "r"], "6", &cfg2);
     assert!(r.status.success(), "resumed run failed:\n{}", r.stderr);
     eprintln!("run 2: {:?}", r.wall);
     let summary: serde_json::Value = serde_json::from_str(r.stdout.trim().lines().last().unwrap())
@@ -136,6 +143,24 @@ fn resume_continues_iteration_lr_and_curriculum() {
     // Alpha and phase continue from the curriculum state the first run ended with.
     assert_eq!(f32_of(&first_resumed["alpha"]), f32_of(&cur1["alpha"]));
     assert_eq!(first_resumed["phase"], cur1["phase"]);
+
+    let snapshot = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(
+        snapshot.contains("# resumed at iteration 3:"),
+        "config.toml header: {snapshot}"
+    );
+    let snap: toml::Value = toml::from_str(&snapshot).unwrap();
+    assert_eq!(
+        snap["curriculum"]["gamma"].as_float(),
+        cur1["config"]["gamma"].as_f64(),
+        "config.toml's [curriculum] is the persisted one, not the resume's gamma 0.55"
+    );
+    assert_ne!(snap["curriculum"]["gamma"].as_float(), Some(0.55));
+    assert_eq!(
+        snap["ppo"]["num_mini_batches"].as_integer(),
+        Some(1),
+        "the other sections are the resume's config"
+    );
 
     let cur2 = read_json(&run_dir.join("curriculum.json"));
     assert_eq!(
