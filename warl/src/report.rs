@@ -152,11 +152,142 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             false,
         )],
     )?;
+    let summary_json = out.join("summary.json");
+    let summary = summarize(&m, SMOOTH);
+    std::fs::write(&summary_json, serde_json::to_vec_pretty(&summary)?)
+        .with_context(|| format!("writing {}", summary_json.display()))?;
     println!(
         "{}",
-        serde_json::json!({"learning": learning, "reward_terms": terms_png, "success_alpha": fig6, "iterations": m.len()})
+        serde_json::json!({"learning": learning, "reward_terms": terms_png, "success_alpha": fig6, "summary": summary_json, "iterations": m.len()})
     );
     Ok(())
+}
+
+/// `summary.json`: a run in a page, so that a results folder can be read without parsing
+/// thousands of metrics lines: totals, where the time went, and one row per curriculum
+/// phase (a phase and its alpha; Algorithm 1's schedule, Fig. 6 as a table).
+#[derive(Debug, serde::Serialize)]
+pub struct RunSummary {
+    pub iterations: u64,
+    pub last_iteration: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    /// Training wall time (cumulative across resumes, as the learner records it).
+    pub wall_time_s: f64,
+    /// Summed per-iteration rollout collection and learner update times; the rest of the
+    /// wall time is start-up, checkpoints and waiting.
+    pub collect_time_s: f64,
+    pub learn_time_s: f64,
+    pub final_phase: String,
+    pub final_alpha: f32,
+    /// Episode-weighted training success rate over the last `window` iterations.
+    pub final_success_rate: Option<f64>,
+    pub final_success_window: usize,
+    pub phases: Vec<PhaseSummary>,
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct PhaseSummary {
+    pub phase: String,
+    pub alpha: f32,
+    pub cycle: u32,
+    pub first_iteration: u64,
+    pub last_iteration: u64,
+    pub iterations: u64,
+    pub episodes: u64,
+    /// Episode-weighted training success rate over the phase (None: no episode ended).
+    pub success_rate: Option<f64>,
+    /// zeta at the phase's last iteration.
+    pub zeta_end: f32,
+    /// The adaptation phase's replay scale at its first and last iteration (the ramp).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay_scale_start: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay_scale_end: Option<f32>,
+    pub collect_time_s: f64,
+    pub learn_time_s: f64,
+}
+
+/// Lines of iterations that a resumed run did again (after a crash past the last checkpoint)
+/// are superseded by the later ones.
+fn latest_lines(m: &[IterationMetrics]) -> Vec<&IterationMetrics> {
+    let mut out: Vec<&IterationMetrics> = Vec::with_capacity(m.len());
+    for x in m {
+        while out.last().is_some_and(|l| l.iteration >= x.iteration) {
+            out.pop();
+        }
+        out.push(x);
+    }
+    out
+}
+
+pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
+    let m = latest_lines(m);
+    let mut phases: Vec<PhaseSummary> = Vec::new();
+    let mut succ = Vec::new();
+    for x in &m {
+        let same = phases
+            .last()
+            .is_some_and(|p| p.phase == x.phase && p.alpha == x.alpha && p.cycle == x.cycle);
+        if !same {
+            if let Some(p) = phases.last_mut() {
+                p.success_rate = weighted(&succ);
+            }
+            succ.clear();
+            phases.push(PhaseSummary {
+                phase: x.phase.clone(),
+                alpha: x.alpha,
+                cycle: x.cycle,
+                first_iteration: x.iteration,
+                last_iteration: x.iteration,
+                iterations: 0,
+                episodes: 0,
+                success_rate: None,
+                zeta_end: x.zeta,
+                replay_scale_start: x.replay_scale,
+                replay_scale_end: x.replay_scale,
+                collect_time_s: 0.0,
+                learn_time_s: 0.0,
+            });
+        }
+        let p = phases.last_mut().expect("pushed above");
+        p.last_iteration = x.iteration;
+        p.iterations += 1;
+        p.episodes += x.episodes;
+        p.zeta_end = x.zeta;
+        p.replay_scale_end = x.replay_scale;
+        p.collect_time_s += x.collect_time_s;
+        p.learn_time_s += x.learn_time_s;
+        succ.push((x.success_rate as f64, x.episodes));
+    }
+    if let Some(p) = phases.last_mut() {
+        p.success_rate = weighted(&succ);
+    }
+    let tail: Vec<(f64, u64)> = m[m.len().saturating_sub(window)..]
+        .iter()
+        .map(|x| (x.success_rate as f64, x.episodes))
+        .collect();
+    let last = m.last();
+    RunSummary {
+        iterations: m.len() as u64,
+        last_iteration: last.map_or(0, |x| x.iteration),
+        env_steps: m.iter().map(|x| x.env_steps).sum(),
+        episodes: m.iter().map(|x| x.episodes).sum(),
+        wall_time_s: last.map_or(0.0, |x| x.wall_time_s),
+        collect_time_s: m.iter().map(|x| x.collect_time_s).sum(),
+        learn_time_s: m.iter().map(|x| x.learn_time_s).sum(),
+        final_phase: last.map_or_else(String::new, |x| x.phase.clone()),
+        final_alpha: last.map_or(0.0, |x| x.alpha),
+        final_success_rate: weighted(&tail),
+        final_success_window: window,
+        phases,
+    }
+}
+
+/// Success rate over (rate, episodes) pairs, weighted by episodes.
+fn weighted(v: &[(f64, u64)]) -> Option<f64> {
+    let eps: u64 = v.iter().map(|(_, e)| e).sum();
+    (eps > 0).then(|| v.iter().map(|(r, e)| r * *e as f64).sum::<f64>() / eps as f64)
 }
 
 #[derive(Args)]
@@ -235,6 +366,64 @@ mod tests {
             success_rate,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn summary_has_one_row_per_phase_and_alpha_and_drops_redone_iterations() {
+        let mut m = Vec::new();
+        let mut push = |i: u64, phase: &str, alpha: f32, eps: u64, rate: f32| {
+            let mut x = it(i, eps, rate);
+            x.phase = phase.into();
+            x.alpha = alpha;
+            x.env_steps = 100;
+            x.collect_time_s = 1.0;
+            x.learn_time_s = 2.0;
+            x.wall_time_s = i as f64 * 3.5;
+            m.push(x);
+        };
+        push(0, "joint_wrench", 1.0, 10, 0.0);
+        push(1, "joint_wrench", 1.0, 30, 1.0);
+        push(2, "adaptation", 0.8, 20, 0.5);
+        // A crash after iteration 3; the resume redid 3 from the checkpoint at 3.
+        push(3, "adaptation", 0.8, 99, 0.0);
+        push(3, "adaptation", 0.8, 20, 1.0);
+        push(4, "joint_wrench", 0.8, 0, 0.0);
+        let s = summarize(&m, 3);
+        assert_eq!(s.iterations, 5);
+        assert_eq!(s.env_steps, 500);
+        assert_eq!(s.episodes, 80);
+        assert_eq!(s.wall_time_s, 14.0);
+        assert_eq!((s.collect_time_s, s.learn_time_s), (5.0, 10.0));
+        let rows: Vec<_> = s
+            .phases
+            .iter()
+            .map(|p| {
+                (
+                    p.phase.as_str(),
+                    p.alpha,
+                    p.first_iteration,
+                    p.last_iteration,
+                )
+            })
+            .collect();
+        assert_eq!(
+            rows,
+            [
+                ("joint_wrench", 1.0, 0, 1),
+                ("adaptation", 0.8, 2, 3),
+                ("joint_wrench", 0.8, 4, 4)
+            ]
+        );
+        assert_eq!(s.phases[0].success_rate, Some(0.75));
+        assert_eq!(s.phases[1].success_rate, Some(0.75));
+        assert_eq!(s.phases[1].episodes, 40);
+        assert_eq!(s.phases[2].success_rate, None, "no episode ended");
+        // Last 3 iterations: 20 at 0.5, 20 at 1.0, 0 episodes.
+        assert_eq!(s.final_success_rate, Some(0.75));
+        assert_eq!(
+            (s.final_phase.as_str(), s.final_alpha),
+            ("joint_wrench", 0.8)
+        );
     }
 
     #[test]

@@ -167,6 +167,23 @@ fn train_then_eval_and_plot() {
         assert!(bytes.len() > 1000, "{name}: only {} bytes", bytes.len());
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name} is not a PNG");
     }
+    let summary = read_json(&run_dir.join("summary.json"));
+    let lines = metrics(&run_dir);
+    assert_eq!(
+        summary["iterations"].as_u64(),
+        Some(lines.len() as u64),
+        "{summary}"
+    );
+    let steps: u64 = lines.iter().map(|x| x["env_steps"].as_u64().unwrap()).sum();
+    assert_eq!(summary["env_steps"].as_u64(), Some(steps), "{summary}");
+    let rows = summary["phases"].as_array().expect("phases");
+    let covered: u64 = rows.iter().map(|p| p["iterations"].as_u64().unwrap()).sum();
+    assert_eq!(
+        covered,
+        lines.len() as u64,
+        "every iteration in one phase row: {summary}"
+    );
+    assert_eq!(rows[0]["phase"], lines[0]["phase"], "{summary}");
     // A run without metrics is an error, not a panic or an empty figure.
     let empty = tmp.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
