@@ -149,6 +149,9 @@ pub struct EpisodeReport {
     pub terminated: bool,
     pub non_finite: bool,
     pub ret: f32,
+    /// Highest torso (base) height above the world floor at a policy step, m: the physics
+    /// behind a HurdleJump success (the hurdle is 0.5 m; the Go2 stands at ~0.3 m).
+    pub peak_base_height_m: f32,
     /// Body-frame wrench applied at each step, kept for successful Joint+Wrench episodes
     /// (the curriculum's saved-wrench input, Sec. III-D).
     pub wrench: Option<Vec<[f32; 6]>>,
@@ -164,6 +167,7 @@ pub struct Env {
     /// Accumulated rotation about the task axis (dynamic tasks), unwrapped.
     theta: f32,
     ret: f32,
+    peak_z: f32,
     wrench_log: Vec<[f32; 6]>,
     q: Vec<f32>,
     qd: Vec<f32>,
@@ -206,6 +210,7 @@ impl Env {
             target,
             theta: 0.0,
             ret: 0.0,
+            peak_z: f32::NEG_INFINITY,
             wrench_log: Vec::new(),
             q: q_def.clone(),
             qd: vec![0.0; n],
@@ -262,6 +267,7 @@ impl Env {
         self.t = 0;
         self.theta = 0.0;
         self.ret = 0.0;
+        self.peak_z = f32::NEG_INFINITY;
         self.wrench_log.clear();
         self.target = spec.sample_target(&mut self.rng);
         self.perturb_start(spec);
@@ -388,6 +394,7 @@ impl Env {
         }
         let reward: f32 = terms.iter().sum();
         self.ret += reward;
+        self.peak_z = self.peak_z.max(s.p.z);
         let fell = s.p.z < spec.start_p.z - spec.cfg.sim.fall_depth;
         let timeout = self.t >= spec.episode_steps;
         let mut out = EnvStep {
@@ -431,6 +438,7 @@ impl Env {
             terminated,
             non_finite,
             ret: self.ret,
+            peak_base_height_m: self.peak_z,
             wrench: (success && !self.wrench_log.is_empty())
                 .then(|| std::mem::take(&mut self.wrench_log)),
         })

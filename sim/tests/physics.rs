@@ -343,3 +343,103 @@ fn reset_velocity_noise_is_a_bounded_rigid_push() {
         "{err}"
     );
 }
+
+/// The episode's peak base height (`EpisodeReport::peak_base_height_m`, what `warl eval`
+/// reports for HurdleJump) against physics. Standing under PD it is the start height. With
+/// an extra upward torso force of 2 m g for 0.2 s the robot leaves the floor, and from the
+/// end of the push its centre of mass flies ballistically: it rises v^2 / 2g more, v its
+/// vertical speed then (the torso alone does not: the PD legs trade momentum with it). The
+/// push alone lifts the centre of mass g t^2 / 2 + (g t)^2 / 2g = 0.392 m; the legs,
+/// straightening from their PD sag as they unload, add a little.
+#[test]
+fn peak_base_height_is_the_stand_height_or_the_ballistic_apex() {
+    let mut c = EnvConfig::load("go2", "reach").unwrap();
+    c.task.episode_s = 1.0;
+    let m = EnvSpec::new(c.clone()).unwrap().handles.total_mass;
+    let g = 9.81f32;
+    let push_steps = (0.2 / c.sim.policy_dt()).round() as usize;
+    let com = |env: &Env| {
+        let (mut m, mut z, mut vz) = (0.0, 0.0, 0.0);
+        for b in &env.rw.handles.bodies {
+            let rb = &env.rw.world.bodies[*b];
+            m += rb.mass();
+            z += rb.mass() * rb.center_of_mass().z;
+            vz += rb.mass() * rb.linvel().z;
+        }
+        (z / m, vz / m)
+    };
+    struct Run {
+        z0: f32,
+        com0: f32,
+        /// The report's peak, and the highest torso height read between steps.
+        peak: f32,
+        seen: f32,
+        com_max: f32,
+        /// Centre of mass height and vertical speed when the push ended.
+        com_end: (f32, f32),
+    }
+    let run = |push: Option<f32>| {
+        let mut env = warl_sim::VecEnv::new(c.clone(), 1, 1, 3, false).unwrap();
+        let z0 = env.envs()[0].rw.torso().translation().z;
+        let com0 = com(&env.envs()[0]).0;
+        if let Some(f) = push {
+            env.set_wrench_source(warl_sim::WrenchSource::Replay {
+                scale: 1.0,
+                saved: std::sync::Arc::new(vec![[0.0, 0.0, f, 0.0, 0.0, 0.0]; push_steps]),
+            });
+        }
+        let a = vec![0.0; env.action_dim()];
+        let (mut seen, mut com_max, mut com_end) =
+            (f32::NEG_INFINITY, f32::NEG_INFINITY, (0.0, 0.0));
+        for k in 1.. {
+            let out = env.step(&a).unwrap();
+            if let Some(r) = out.episodes.first() {
+                return Run {
+                    z0,
+                    com0,
+                    peak: r.peak_base_height_m,
+                    seen,
+                    com_max,
+                    com_end,
+                };
+            }
+            let e = &env.envs()[0];
+            seen = seen.max(e.rw.torso().translation().z);
+            com_max = com_max.max(com(e).0);
+            if k == push_steps {
+                com_end = com(e);
+            }
+        }
+        unreachable!()
+    };
+    let r = run(None);
+    eprintln!("standing: start {:.4} m, peak {:.4} m", r.z0, r.peak);
+    assert!(
+        (r.peak - r.z0).abs() < 0.03,
+        "standing peak {} vs start {}",
+        r.peak,
+        r.z0
+    );
+    assert!(r.peak >= r.seen, "the peak is the highest of the steps");
+
+    let r = run(Some(2.0 * m * g));
+    let (z_end, vz) = r.com_end;
+    let flight = vz * vz / (2.0 * g);
+    eprintln!(
+        "2 m g for 0.2 s: torso start {:.4} peak {:.4} m; centre of mass start {:.4}, at push end {z_end:.4} m moving {vz:.3} m/s, apex {:.4} (ballistic {:.4})",
+        r.z0, r.peak, r.com0, r.com_max, z_end + flight
+    );
+    assert_eq!(r.peak, r.seen, "the peak is the highest of the steps");
+    // Sampling at 50 Hz misses the apex by at most g (dt / 2)^2 / 2 = 0.5 mm.
+    assert!(
+        (r.com_max - (z_end + flight)).abs() < 0.01,
+        "centre of mass apex {} m, ballistic {} m",
+        r.com_max,
+        z_end + flight
+    );
+    let rise = r.com_max - r.com0;
+    assert!(
+        (0.392..0.392 + 0.1).contains(&rise),
+        "centre of mass rose {rise} m: the push alone gives 0.392 m"
+    );
+}

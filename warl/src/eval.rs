@@ -61,6 +61,10 @@ struct EvalReport {
     mean_return: f64,
     mean_length: f64,
     terminated_rate: f64,
+    /// Highest base height of each episode (m above the floor), over the successful goal
+    /// episodes and the failed ones: a success that never rose above the obstacle would be
+    /// a physics bug, not a jump.
+    peak_base_height_m: PeakHeights,
     alpha: f32,
     /// Scale of the replayed saved wrench, when --replay was given.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -71,6 +75,29 @@ struct EvalReport {
     checkpoint_iteration: u64,
     task: String,
     robot: String,
+}
+
+#[derive(Serialize, Debug, PartialEq)]
+struct PeakHeights {
+    goal_success: Option<Stats>,
+    goal_failure: Option<Stats>,
+}
+
+#[derive(Serialize, Debug, PartialEq)]
+struct Stats {
+    min: f64,
+    mean: f64,
+    max: f64,
+}
+
+/// Min, mean and max of the finite values (None when there are none).
+fn stats(v: impl Iterator<Item = f32>) -> Option<Stats> {
+    let v: Vec<f64> = v.filter(|x| x.is_finite()).map(f64::from).collect();
+    (!v.is_empty()).then(|| Stats {
+        min: v.iter().copied().fold(f64::INFINITY, f64::min),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+        max: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    })
 }
 
 pub fn locate(p: &Path) -> PathBuf {
@@ -236,6 +263,20 @@ pub fn run(a: EvalArgs) -> Result<()> {
         mean_return: reports.iter().map(|r| r.ret as f64).sum::<f64>() / k,
         mean_length: reports.iter().map(|r| r.length as f64).sum::<f64>() / k,
         terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
+        peak_base_height_m: PeakHeights {
+            goal_success: stats(
+                reports
+                    .iter()
+                    .filter(|r| !r.stay_in_place && r.success)
+                    .map(|r| r.peak_base_height_m),
+            ),
+            goal_failure: stats(
+                reports
+                    .iter()
+                    .filter(|r| !r.stay_in_place && !r.success)
+                    .map(|r| r.peak_base_height_m),
+            ),
+        },
         alpha: a.alpha,
         replay_scale: a.replay,
         stochastic: a.stochastic,
@@ -253,4 +294,23 @@ pub fn run(a: EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_skip_non_finite_values_and_empty_is_none() {
+        let s = stats([0.5f32, f32::NEG_INFINITY, 1.5, f32::NAN].into_iter()).unwrap();
+        assert_eq!(
+            s,
+            Stats {
+                min: 0.5,
+                mean: 1.0,
+                max: 1.5
+            }
+        );
+        assert_eq!(stats([f32::NEG_INFINITY].into_iter()), None);
+    }
 }
