@@ -12,6 +12,7 @@
 //! | [`normalizer`] | [`ObsNormalizer`], rsl_rl's `EmpiricalNormalization` |
 //! | [`ppo`] | [`Ppo::update`] on a [`RolloutStorage`], adaptive KL schedule, frozen pi_w |
 //! | [`adam`] | [`Adam`] with saveable state |
+//! | [`student`] | [`Student`] pi_s(a \| o_prop), [`PropHistory`], [`DistillConfig`]: the teacher-student step (DAgger) |
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
 //! | [`tensorboard`] | TensorBoard event files mirroring `metrics.jsonl` |
 //! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
@@ -33,6 +34,7 @@ pub mod ppo;
 pub mod service;
 mod sgemm;
 mod st;
+pub mod student;
 pub mod tensorboard;
 
 pub use adam::Adam;
@@ -44,3 +46,4 @@ pub use gae::{compute_gae, GaeInputs, GaeOutput};
 pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
 pub use normalizer::{NormalizerState, ObsNormalizer};
 pub use ppo::{adaptive_learning_rate, GradPath, Ppo, RolloutStorage, UpdateStats};
+pub use student::{DistillConfig, PropHistory, Student, StudentDims};

@@ -8,11 +8,12 @@ use clap::Args;
 use serde::Serialize;
 use warl_learner::service::CheckpointMeta;
 use warl_learner::{ActorCritic, ObsNormalizer};
-use warl_sim::{EnvConfig, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
+use warl_sim::{EnvConfig, EpisodeReport, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// A run directory, its checkpoints/ directory, or a checkpoint's latest.json.
+    /// A run directory, its checkpoints/ directory, or a checkpoint's latest.json; or a
+    /// `warl distill` student (its directory or student.json).
     #[arg(long)]
     pub checkpoint: PathBuf,
     #[arg(long, default_value = "reach")]
@@ -160,20 +161,10 @@ fn saved_wrench(checkpoint: &Path) -> Result<Vec<[f32; 6]>> {
     Ok(steps)
 }
 
-pub fn run(a: EvalArgs) -> Result<()> {
-    anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
-    anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
-    anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
+/// Episodes of a `warl train` checkpoint's policy: pi_j, with pi_w at --alpha or the
+/// replayed W_saved at --replay.
+fn teacher_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>, u64)> {
     let (model, norm, meta) = load(&a.checkpoint)?;
-    let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
-    if let Some(v) = a.reset_velocity_noise {
-        // The task's own check, named after the flag that set it.
-        cfg.task.reset_velocity_noise_m_s = v;
-        cfg.task
-            .validate()
-            .with_context(|| format!("--reset-velocity-noise {v}"))?;
-    }
-    let noise = cfg.task.reset_velocity_noise_m_s;
     let has_wrench = model.has_wrench();
     anyhow::ensure!(
         a.alpha == 0.0 || has_wrench,
@@ -236,6 +227,82 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let out = env.step(&actions)?;
         reports.extend(out.episodes.iter().cloned());
     }
+    Ok((reports, meta.iteration))
+}
+
+/// Episodes of a `warl distill` student, pi_s(a | o_prop history): no wrench, mean action.
+fn student_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>, u64)> {
+    anyhow::ensure!(
+        a.alpha == 0.0 && a.replay.is_none(),
+        "--alpha / --replay: a student has no wrench"
+    );
+    anyhow::ensure!(
+        !a.stochastic,
+        "--stochastic: a student is deterministic (it regresses the teacher's mean action)"
+    );
+    let (student, norm, meta) = crate::distill::load_student(&a.checkpoint)?;
+    let d = student.dims();
+    let (prop_dim, _) = warl_sim::task::obs_dims(cfg.task.kind, cfg.robot.num_joints());
+    let mut env = VecEnv::new(cfg, a.envs, a.threads, a.seed, false)?;
+    anyhow::ensure!(
+        d.prop_dim == prop_dim && d.num_joints == env.num_joints(),
+        "student expects o_prop {} / joints {}, task `{}` on `{}` has {prop_dim} / {}",
+        d.prop_dim,
+        d.num_joints,
+        a.task,
+        a.robot,
+        env.num_joints()
+    );
+    env.set_wrench_source(WrenchSource::None);
+    env.set_iteration(meta.teacher_iteration);
+    let (n, od) = (a.envs, env.obs_dim());
+    let mut hist = warl_learner::PropHistory::new(n, prop_dim, d.history);
+    let mut prop = vec![0.0f32; prop_dim];
+    let mut push = |hist: &mut warl_learner::PropHistory, obs: &[f32], i: usize, fresh| {
+        prop.copy_from_slice(&obs[i * od..i * od + prop_dim]);
+        norm.normalize(&mut prop)?;
+        hist.push(i, &prop, fresh);
+        anyhow::Ok(())
+    };
+    for i in 0..n {
+        push(&mut hist, env.observations(), i, true)?;
+    }
+    let mut reports = Vec::new();
+    while reports.len() < a.episodes {
+        let actions = student.act(hist.rows(), n)?;
+        let out = env.step(&actions)?;
+        reports.extend(out.episodes.iter().cloned());
+        let done: Vec<bool> = out
+            .terminated
+            .iter()
+            .zip(&out.truncated)
+            .map(|(t, u)| *t || *u)
+            .collect();
+        for (i, fresh) in done.into_iter().enumerate() {
+            push(&mut hist, env.observations(), i, fresh)?;
+        }
+    }
+    Ok((reports, meta.iterations))
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
+    anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
+    anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
+    let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
+    if let Some(v) = a.reset_velocity_noise {
+        // The task's own check, named after the flag that set it.
+        cfg.task.reset_velocity_noise_m_s = v;
+        cfg.task
+            .validate()
+            .with_context(|| format!("--reset-velocity-noise {v}"))?;
+    }
+    let noise = cfg.task.reset_velocity_noise_m_s;
+    let (mut reports, iteration) = if crate::distill::is_student(&a.checkpoint) {
+        student_episodes(&a, cfg)?
+    } else {
+        teacher_episodes(&a, cfg)?
+    };
     reports.truncate(a.episodes);
     let rate = |f: &dyn Fn(&warl_sim::EpisodeReport) -> bool| {
         let sel: Vec<_> = reports.iter().filter(|r| f(r)).collect();
@@ -281,7 +348,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         replay_scale: a.replay,
         stochastic: a.stochastic,
         reset_velocity_noise_m_s: noise,
-        checkpoint_iteration: meta.iteration,
+        checkpoint_iteration: iteration,
         task: a.task.clone(),
         robot: a.robot.clone(),
     };

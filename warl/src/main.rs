@@ -1,5 +1,6 @@
 //! `warl`: one binary for every role of the WARL actor-learner system and its tools.
 
+mod distill;
 mod eval;
 mod plot;
 mod report;
@@ -41,8 +42,10 @@ enum Cmd {
     Curriculum(roles::CurriculumArgs),
     /// An actor role: a shard of simulated robots streaming rollouts.
     Actor(roles::ActorArgs),
-    /// Evaluate a checkpoint's joint policy (no wrench unless --alpha > 0).
+    /// Evaluate a checkpoint's joint policy (no wrench unless --alpha > 0), or a student.
     Eval(eval::EvalArgs),
+    /// Teacher-student step: DAgger from a trained joint policy to pi_s(a | o_prop history).
+    Distill(distill::DistillArgs),
     /// PNG learning curves of a run (reward, success, alpha, per-term rewards, steps/s).
     Plot(report::PlotArgs),
     /// Print a run's telemetry topics live (curriculum state, learner stats).
@@ -183,6 +186,7 @@ fn main() -> Result<()> {
         Cmd::Curriculum(a) => rt()?.block_on(roles::curriculum(a)),
         Cmd::Actor(a) => rt()?.block_on(roles::actor(a)),
         Cmd::Eval(a) => eval::run(a),
+        Cmd::Distill(a) => distill::run(a),
         Cmd::Plot(a) => report::plot(a),
         Cmd::Watch(a) => rt()?.block_on(report::watch(a)),
     }

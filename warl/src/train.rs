@@ -64,6 +64,9 @@ pub struct TrainConfig {
     pub policy: PolicyConfig,
     pub ppo: PpoConfig,
     pub curriculum: CurriculumConfig,
+    /// `warl distill` (the teacher-student step); absent in configs that predate it.
+    #[serde(default)]
+    pub distill: warl_learner::DistillConfig,
 }
 
 impl TrainConfig {
@@ -115,6 +118,7 @@ impl TrainConfig {
         self.policy.validate().context("policy")?;
         self.ppo.validate().context("ppo")?;
         self.curriculum.validate().context("curriculum")?;
+        self.distill.validate()?;
         Ok(())
     }
 }

@@ -1,0 +1,419 @@
+//! The student of the teacher-student step (paper Sec. III-E and V-D, after Miki et al. 2022):
+//! pi_s(a | o_prop), a joint policy that sees only what a real robot measures (body rates,
+//! projected gravity, joint errors and rates, phi) over the last `history` policy steps, and
+//! is trained by supervised regression (DAgger) onto the mean joint action of the WARL
+//! teacher pi_j(a | o_prop, o_priv).
+//!
+//! The input rows are the teacher's normalised observation cut to its o_prop part (the
+//! first `prop_dim` entries, `warl_sim::task::obs_dims`), oldest step first: the student
+//! keeps the teacher's normaliser for those dims, so no statistics have to be re-learnt.
+
+use std::collections::{BTreeMap, HashMap};
+
+use candle_core::{Device, Tensor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::Adam;
+use crate::error::{check_len, LearnerError, Result};
+use crate::mlp::{with_slice, Mlp};
+use crate::st::{self, Array};
+
+const FORMAT: &str = "warl-student-v1";
+
+/// `[distill]` in the training config: the teacher-student step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistillConfig {
+    /// o_prop steps the student sees, newest last (1: the paper's pi_s(a | o_prop) as
+    /// written; a history lets it infer what o_priv held, e.g. the base velocity).
+    pub history: usize,
+    pub hidden: Vec<usize>,
+    pub learning_rate: f32,
+    /// DAgger iterations, each `steps_per_iteration` policy steps of every robot.
+    pub iterations: u64,
+    pub steps_per_iteration: usize,
+    pub envs: usize,
+    /// Passes over the dataset per iteration, in minibatches of `minibatch` rows.
+    pub epochs: usize,
+    pub minibatch: usize,
+    /// The dataset keeps the rows of the last this many iterations (DAgger aggregates; a
+    /// window bounds the memory).
+    pub dataset_iterations: usize,
+    /// DAgger's beta: the probability that a robot executes the teacher's action instead of
+    /// the student's falls linearly from 1 to 0 over this many iterations (0: the student
+    /// acts from the start).
+    pub beta_iterations: u64,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        Self {
+            history: 5,
+            hidden: vec![512, 256, 128],
+            learning_rate: 1e-3,
+            iterations: 200,
+            steps_per_iteration: 48,
+            envs: 256,
+            epochs: 2,
+            minibatch: 4096,
+            dataset_iterations: 4,
+            beta_iterations: 20,
+        }
+    }
+}
+
+impl DistillConfig {
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, why: &str| {
+            Err(LearnerError::InvalidInput(format!(
+                "distill.{field}: {why}"
+            )))
+        };
+        if self.history == 0 {
+            return bad("history", "must be at least 1");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "needs at least one layer, each of width > 0");
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", "must be finite and > 0");
+        }
+        for (f, v) in [
+            ("iterations", self.iterations as usize),
+            ("steps_per_iteration", self.steps_per_iteration),
+            ("envs", self.envs),
+            ("epochs", self.epochs),
+            ("minibatch", self.minibatch),
+            ("dataset_iterations", self.dataset_iterations),
+        ] {
+            if v == 0 {
+                return bad(f, "must be at least 1");
+            }
+        }
+        Ok(())
+    }
+
+    /// DAgger's beta at `iteration` (eq. of Ross et al. 2011 with a linear schedule).
+    pub fn beta(&self, iteration: u64) -> f32 {
+        if iteration >= self.beta_iterations {
+            0.0
+        } else {
+            1.0 - iteration as f32 / self.beta_iterations as f32
+        }
+    }
+}
+
+/// Sizes of the student's input and output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StudentDims {
+    pub prop_dim: usize,
+    pub history: usize,
+    pub num_joints: usize,
+}
+
+impl StudentDims {
+    pub fn input_dim(&self) -> usize {
+        self.prop_dim * self.history
+    }
+}
+
+/// pi_s: an ELU MLP from `history` stacked o_prop rows to the joint action mean.
+#[derive(Debug)]
+pub struct Student {
+    dims: StudentDims,
+    hidden: Vec<usize>,
+    mlp: Mlp,
+    adam: Adam,
+    device: Device,
+}
+
+impl Student {
+    pub fn new(dims: StudentDims, hidden: &[usize], learning_rate: f32, seed: u64) -> Result<Self> {
+        if dims.prop_dim == 0 || dims.history == 0 || dims.num_joints == 0 {
+            return Err(LearnerError::InvalidInput(format!(
+                "student dims must be > 0, got {dims:?}"
+            )));
+        }
+        let device = Device::Cpu;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mlp = Mlp::new(dims.input_dim(), hidden, dims.num_joints, &mut rng, &device)?;
+        Ok(Self {
+            dims,
+            hidden: hidden.to_vec(),
+            mlp,
+            adam: Adam::new(learning_rate),
+            device,
+        })
+    }
+
+    pub fn dims(&self) -> StudentDims {
+        self.dims
+    }
+
+    fn input(&self, x: &[f32], n: usize) -> Result<Tensor> {
+        let d = self.dims.input_dim();
+        if n == 0 {
+            return Err(LearnerError::InvalidInput(
+                "student input: batch is empty".into(),
+            ));
+        }
+        check_len("student input", x.len(), n * d)?;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(LearnerError::InvalidInput(format!(
+                "student input: non-finite value at row {}, column {}",
+                i / d,
+                i % d
+            )));
+        }
+        Ok(Tensor::from_slice(x, (n, d), &self.device)?)
+    }
+
+    /// Joint action means for `n` input rows.
+    pub fn act(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
+        let y = self.mlp.forward(&self.input(x, n)?)?;
+        with_slice(&y, |s| s.to_vec())
+    }
+
+    /// Mean squared error to `target` (`n x num_joints`), without a step.
+    pub fn loss(&self, x: &[f32], target: &[f32], n: usize) -> Result<f32> {
+        check_len("student target", target.len(), n * self.dims.num_joints)?;
+        let y = self.act(x, n)?;
+        Ok(mse(&y, target))
+    }
+
+    /// One Adam step on the mean squared error to `target`; returns the loss before it.
+    pub fn train_step(&mut self, x: &[f32], target: &[f32], n: usize) -> Result<f32> {
+        check_len("student target", target.len(), n * self.dims.num_joints)?;
+        if let Some(i) = target.iter().position(|v| !v.is_finite()) {
+            return Err(LearnerError::InvalidInput(format!(
+                "student target: non-finite value at {i}"
+            )));
+        }
+        let (y, tape) = self.mlp.forward_train(&self.input(x, n)?)?;
+        let y = with_slice(&y, |s| s.to_vec())?;
+        let loss = mse(&y, target);
+        // d/dy mean((y - t)^2) = 2 (y - t) / (n * num_joints).
+        let k = 2.0 / y.len() as f32;
+        let d: Vec<f32> = y.iter().zip(target).map(|(a, b)| k * (a - b)).collect();
+        let d = Tensor::from_vec(d, (n, self.dims.num_joints), &self.device)?;
+        let mut grads = Vec::with_capacity(2 * self.mlp.layers.len());
+        for g in self.mlp.backward(&tape, &d)? {
+            grads.push(with_slice(&g.weight, |s| s.to_vec())?);
+            grads.push(g.bias);
+        }
+        self.adam.step(&self.mlp.named_vars(), &grads)?;
+        Ok(loss)
+    }
+
+    /// Weights (safetensors), with the dims and hidden sizes as metadata.
+    pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
+        let mut arrays = BTreeMap::new();
+        for (name, var) in self.mlp.named_vars() {
+            let t = var.as_tensor();
+            arrays.insert(
+                format!("pi_s.{name}"),
+                Array {
+                    shape: t.dims().to_vec(),
+                    data: t.flatten_all()?.to_vec1()?,
+                },
+            );
+        }
+        let mut meta = HashMap::new();
+        meta.insert("format".into(), FORMAT.into());
+        meta.insert("dims".into(), serde_json::to_string(&self.dims)?);
+        meta.insert("hidden".into(), serde_json::to_string(&self.hidden)?);
+        st::encode(&arrays, meta)
+    }
+
+    /// A student from [`Self::to_safetensors_bytes`]; names, shapes and finiteness are
+    /// checked. The optimiser starts afresh (a loaded student is for acting).
+    pub fn from_safetensors_bytes(bytes: &[u8]) -> Result<Self> {
+        let (arrays, meta) = st::decode(bytes)?;
+        if meta.get("format").map(String::as_str) != Some(FORMAT) {
+            return Err(LearnerError::Checkpoint(format!(
+                "metadata `format` is {:?}, expected {FORMAT:?}",
+                meta.get("format")
+            )));
+        }
+        let field = |k: &str| {
+            meta.get(k)
+                .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{k}`")))
+        };
+        let dims: StudentDims = serde_json::from_str(field("dims")?)?;
+        let hidden: Vec<usize> = serde_json::from_str(field("hidden")?)?;
+        if hidden.is_empty() || hidden.contains(&0) {
+            return Err(LearnerError::Checkpoint(format!(
+                "metadata `hidden` {hidden:?}: needs layers of width > 0"
+            )));
+        }
+        let s = Self::new(dims, &hidden, 1e-3, 0)?;
+        let want: BTreeMap<String, Vec<usize>> = s
+            .mlp
+            .named_vars()
+            .into_iter()
+            .map(|(n, v)| (format!("pi_s.{n}"), v.dims().to_vec()))
+            .collect();
+        st::check_layout("student weights", &want, &arrays)?;
+        if let Some((name, _)) = arrays
+            .iter()
+            .find(|(_, a)| a.data.iter().any(|v| !v.is_finite()))
+        {
+            return Err(LearnerError::Checkpoint(format!(
+                "tensor `{name}` holds non-finite values"
+            )));
+        }
+        for (name, var) in s.mlp.named_vars() {
+            let a = &arrays[&format!("pi_s.{name}")];
+            var.set(&Tensor::from_slice(&a.data, a.shape.as_slice(), &s.device)?)?;
+        }
+        Ok(s)
+    }
+}
+
+fn mse(y: &[f32], t: &[f32]) -> f32 {
+    let s: f64 = y.iter().zip(t).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
+    (s / y.len().max(1) as f64) as f32
+}
+
+/// The last `history` o_prop rows of each of `n` robots, as the student's input rows.
+#[derive(Debug, Clone)]
+pub struct PropHistory {
+    n: usize,
+    prop_dim: usize,
+    history: usize,
+    rows: Vec<f32>,
+}
+
+impl PropHistory {
+    pub fn new(n: usize, prop_dim: usize, history: usize) -> Self {
+        Self {
+            n,
+            prop_dim,
+            history,
+            rows: vec![0.0; n * prop_dim * history],
+        }
+    }
+
+    /// Appends robot `i`'s newest o_prop (dropping its oldest); after a reset (`fresh`) every
+    /// slot holds this one, as if the robot had stood in it for the whole history.
+    pub fn push(&mut self, i: usize, prop: &[f32], fresh: bool) {
+        debug_assert!(i < self.n && prop.len() == self.prop_dim);
+        let (d, h) = (self.prop_dim, self.history);
+        let row = &mut self.rows[i * d * h..(i + 1) * d * h];
+        if fresh {
+            for k in 0..h {
+                row[k * d..(k + 1) * d].copy_from_slice(prop);
+            }
+        } else {
+            row.copy_within(d.., 0);
+            row[(h - 1) * d..].copy_from_slice(prop);
+        }
+    }
+
+    /// `n` rows of `prop_dim * history`, oldest step first.
+    pub fn rows(&self) -> &[f32] {
+        &self.rows
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    fn dims() -> StudentDims {
+        StudentDims {
+            prop_dim: 3,
+            history: 2,
+            num_joints: 2,
+        }
+    }
+
+    #[test]
+    fn history_shifts_oldest_first_and_a_reset_fills_every_slot() {
+        let mut h = PropHistory::new(2, 2, 3);
+        h.push(1, &[1.0, 2.0], true);
+        assert_eq!(&h.rows()[6..], &[1.0, 2.0, 1.0, 2.0, 1.0, 2.0]);
+        h.push(1, &[3.0, 4.0], false);
+        assert_eq!(&h.rows()[6..], &[1.0, 2.0, 1.0, 2.0, 3.0, 4.0]);
+        h.push(1, &[5.0, 6.0], false);
+        h.push(1, &[7.0, 8.0], false);
+        assert_eq!(&h.rows()[6..], &[3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
+        assert_eq!(&h.rows()[..6], &[0.0; 6], "robot 0 untouched");
+    }
+
+    #[test]
+    fn regression_onto_a_fixed_teacher_drives_the_loss_down() {
+        // Teacher: a fixed nonlinear map of the input; the student must learn it.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let n = 256;
+        let d = dims();
+        let x: Vec<f32> = (0..n * d.input_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let t: Vec<f32> = x
+            .chunks(d.input_dim())
+            .flat_map(|r| [(r[0] * r[5]).tanh(), r[1] - 0.5 * r[3]])
+            .collect();
+        let mut s = Student::new(d, &[32, 32], 3e-3, 0).unwrap();
+        let before = s.loss(&x, &t, n).unwrap();
+        for _ in 0..300 {
+            s.train_step(&x, &t, n).unwrap();
+        }
+        let after = s.loss(&x, &t, n).unwrap();
+        assert!(after < 0.1 * before, "loss {before} -> {after}");
+    }
+
+    #[test]
+    fn safetensors_round_trip_and_bad_inputs() {
+        let s = Student::new(dims(), &[8], 1e-3, 4).unwrap();
+        let x = vec![0.3f32; 2 * dims().input_dim()];
+        let bytes = s.to_safetensors_bytes().unwrap();
+        let back = Student::from_safetensors_bytes(&bytes).unwrap();
+        assert_eq!(back.dims(), dims());
+        assert_eq!(back.act(&x, 2).unwrap(), s.act(&x, 2).unwrap());
+        let mut bad_x = x.clone();
+        bad_x[3] = f32::NAN;
+        let e = s.act(&bad_x, 2).unwrap_err().to_string();
+        assert!(e.contains("non-finite") && e.contains("column 3"), "{e}");
+        assert!(s.act(&x[1..], 2).is_err(), "wrong length");
+        let ac = crate::ActorCritic::new(4, 2, 0, 4, &Default::default(), 0).unwrap();
+        let e = Student::from_safetensors_bytes(&ac.to_safetensors_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("format"),
+            "an actor-critic file is not a student: {e}"
+        );
+    }
+
+    #[test]
+    fn config_validation_names_the_field() {
+        let c = DistillConfig {
+            history: 0,
+            ..Default::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("distill.history"));
+        let c = DistillConfig {
+            minibatch: 0,
+            ..Default::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("distill.minibatch"));
+        let c = DistillConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.beta(0), 1.0);
+        assert_eq!(c.beta(10), 0.5);
+        assert_eq!(c.beta(20), 0.0);
+        assert_eq!(c.beta(1000), 0.0);
+    }
+}

@@ -1,0 +1,386 @@
+//! `warl distill`: the teacher-student step (paper Sec. III-E, V-D). The WARL joint policy
+//! pi_j sees privileged observations (position error, terrain scan, base velocity) that a
+//! real robot does not have; DAgger (Ross et al. 2011) trains pi_s(a | o_prop history) to
+//! output the teacher's mean joint action in the states the student itself visits.
+//!
+//! Each iteration every robot runs `steps_per_iteration` policy steps, executing the
+//! teacher's action with probability beta (1 -> 0 over `beta_iterations`) and the student's
+//! otherwise; every visited state is labelled with the teacher's action, kept for the last
+//! `dataset_iterations` iterations, and regressed on (mean squared error, Adam). No wrench
+//! is applied: the teacher is the final, joint-only policy.
+
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use tracing::info;
+use warl_learner::{
+    DistillConfig, NormalizerState, ObsNormalizer, PropHistory, Student, StudentDims,
+};
+use warl_sim::{EnvConfig, VecEnv, WrenchSource};
+
+use crate::train::TrainConfig;
+
+#[derive(Args)]
+pub struct DistillArgs {
+    /// The teacher: a run directory, its checkpoints/ directory or a checkpoint .json (its
+    /// joint policy pi_j acts and labels; the curriculum should be done).
+    #[arg(long)]
+    pub teacher: PathBuf,
+    #[arg(long, default_value = "reach")]
+    pub task: String,
+    #[arg(long, default_value = "go2")]
+    pub robot: String,
+    /// Where the student goes: student.json, student.safetensors, distill.jsonl.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Training config TOML whose `[distill]` section is used (default: the embedded
+    /// configs/train/default.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    #[arg(long)]
+    pub envs: Option<usize>,
+    #[arg(long)]
+    pub history: Option<usize>,
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Overrides the task's `reset_velocity_noise_m_s` (as in `warl eval`).
+    #[arg(long)]
+    pub reset_velocity_noise: Option<f32>,
+    /// No progress bar (logs only).
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+/// `student.json`: what `warl eval --checkpoint` needs besides the weights.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct StudentMeta {
+    pub format: String,
+    pub dims: StudentDims,
+    /// The teacher's observation normaliser cut to the o_prop dims.
+    pub normalizer: NormalizerState,
+    pub weights_file: String,
+    pub teacher: PathBuf,
+    pub teacher_iteration: u64,
+    pub iterations: u64,
+    pub config: DistillConfig,
+    pub task: String,
+    pub robot: String,
+}
+
+pub const STUDENT_FORMAT: &str = "warl-student-v1";
+
+/// One line of distill.jsonl.
+#[derive(Debug, Serialize)]
+struct DistillLine {
+    iteration: u64,
+    beta: f32,
+    /// Mean squared error to the teacher over this iteration's new rows, before training on
+    /// them (the student's error on the states it just visited: DAgger's test error).
+    loss_new: f32,
+    /// Mean training loss over this iteration's minibatches.
+    loss_train: f32,
+    dataset_rows: usize,
+    episodes: usize,
+    /// Success of the episodes that ended this iteration (mixed control while beta > 0).
+    success_rate: Option<f64>,
+    collect_time_s: f64,
+    learn_time_s: f64,
+}
+
+/// The o_prop normaliser: the teacher's statistics for the first `prop_dim` dims.
+pub fn prop_normalizer(teacher: &ObsNormalizer, prop_dim: usize) -> Result<ObsNormalizer> {
+    let mut s = teacher.state().clone();
+    anyhow::ensure!(
+        s.mean.len() >= prop_dim,
+        "teacher normaliser has {} dims, o_prop needs {prop_dim}",
+        s.mean.len()
+    );
+    s.mean.truncate(prop_dim);
+    s.var.truncate(prop_dim);
+    Ok(ObsNormalizer::from_state(s)?)
+}
+
+pub fn run(a: DistillArgs) -> Result<()> {
+    let mut cfg = TrainConfig::load(a.config.as_deref())?.distill;
+    if let Some(i) = a.iterations {
+        cfg.iterations = i;
+    }
+    if let Some(e) = a.envs {
+        cfg.envs = e;
+    }
+    if let Some(h) = a.history {
+        cfg.history = h;
+    }
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("{e} (flags --iterations/--envs/--history or [distill])"))?;
+    anyhow::ensure!(a.threads >= 1, "--threads: must be at least 1");
+    let (teacher, norm, meta) = crate::eval::load(&a.teacher).context("--teacher")?;
+    let mut env_cfg = EnvConfig::load(&a.robot, &a.task)?;
+    if let Some(v) = a.reset_velocity_noise {
+        env_cfg.task.reset_velocity_noise_m_s = v;
+        env_cfg
+            .task
+            .validate()
+            .with_context(|| format!("--reset-velocity-noise {v}"))?;
+    }
+    let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
+    let n = cfg.envs;
+    let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;
+    let (od, nj) = (env.obs_dim(), env.num_joints());
+    let td = teacher.dims();
+    anyhow::ensure!(
+        td.obs_dim == od && td.num_joints == nj,
+        "--teacher expects obs {} / joints {}, task `{}` on `{}` has {od} / {nj}",
+        td.obs_dim,
+        td.num_joints,
+        a.task,
+        a.robot
+    );
+    anyhow::ensure!(
+        !a.out.join("student.json").exists(),
+        "--out {} already holds a student: pick another --out or delete it",
+        a.out.display()
+    );
+    env.set_wrench_source(WrenchSource::None);
+    env.set_iteration(meta.iteration);
+    // Every iteration's states then cover the whole episode, not one 48-step window of it.
+    env.stagger_episodes();
+    let dims = StudentDims {
+        prop_dim,
+        history: cfg.history,
+        num_joints: nj,
+    };
+    let mut student = Student::new(dims, &cfg.hidden, cfg.learning_rate, a.seed)?;
+    let prop_norm = prop_normalizer(&norm, prop_dim)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let log_path = a.out.join("distill.jsonl");
+    let mut log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    info!(
+        teacher = %a.teacher.display(),
+        teacher_iteration = meta.iteration,
+        envs = n,
+        history = cfg.history,
+        prop_dim,
+        "distilling pi_j into pi_s(a | o_prop)"
+    );
+
+    let din = dims.input_dim();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed ^ 0x5EED);
+    let mut hist = PropHistory::new(n, prop_dim, cfg.history);
+    let mut obs = vec![0.0f32; n * od];
+    let normalize = |src: &[f32], obs: &mut [f32]| -> Result<()> {
+        obs.copy_from_slice(src);
+        norm.normalize(obs)?;
+        Ok(())
+    };
+    normalize(env.observations(), &mut obs)?;
+    for i in 0..n {
+        hist.push(i, &obs[i * od..i * od + prop_dim], true);
+    }
+    let mut dataset: VecDeque<(Vec<f32>, Vec<f32>)> = VecDeque::new();
+    let mut actions = vec![0.0f32; n * nj];
+    let bar = if a.no_progress {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(cfg.iterations)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    for it in 0..cfg.iterations {
+        let t0 = Instant::now();
+        let beta = cfg.beta(it);
+        let rows = n * cfg.steps_per_iteration;
+        let (mut xs, mut ys) = (
+            Vec::with_capacity(rows * din),
+            Vec::with_capacity(rows * nj),
+        );
+        let (mut episodes, mut successes) = (0usize, 0usize);
+        for _ in 0..cfg.steps_per_iteration {
+            let (label, _) = teacher.act_deterministic(&obs, n)?;
+            let mine = student.act(hist.rows(), n)?;
+            xs.extend_from_slice(hist.rows());
+            ys.extend_from_slice(&label);
+            for i in 0..n {
+                let src = if beta > 0.0 && rng.random::<f32>() < beta {
+                    &label
+                } else {
+                    &mine
+                };
+                actions[i * nj..(i + 1) * nj].copy_from_slice(&src[i * nj..(i + 1) * nj]);
+            }
+            let out = env.step(&actions)?;
+            episodes += out.episodes.len();
+            successes += out.episodes.iter().filter(|e| e.success).count();
+            let done: Vec<bool> = out
+                .terminated
+                .iter()
+                .zip(&out.truncated)
+                .map(|(t, u)| *t || *u)
+                .collect();
+            normalize(env.observations(), &mut obs)?;
+            for (i, fresh) in done.into_iter().enumerate() {
+                hist.push(i, &obs[i * od..i * od + prop_dim], fresh);
+            }
+        }
+        let collect_time_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let loss_new = student.loss(&xs, &ys, rows)?;
+        dataset.push_back((xs, ys));
+        while dataset.len() > cfg.dataset_iterations {
+            dataset.pop_front();
+        }
+        let total: usize = dataset.iter().map(|(_, y)| y.len() / nj).sum();
+        let mut index: Vec<(usize, usize)> = dataset
+            .iter()
+            .enumerate()
+            .flat_map(|(k, (_, y))| (0..y.len() / nj).map(move |r| (k, r)))
+            .collect();
+        let (mut loss_sum, mut batches) = (0.0f64, 0usize);
+        let (mut bx, mut by) = (Vec::new(), Vec::new());
+        for _ in 0..cfg.epochs {
+            index.shuffle(&mut rng);
+            for chunk in index.chunks(cfg.minibatch) {
+                bx.clear();
+                by.clear();
+                for &(k, r) in chunk {
+                    let (x, y) = &dataset[k];
+                    bx.extend_from_slice(&x[r * din..(r + 1) * din]);
+                    by.extend_from_slice(&y[r * nj..(r + 1) * nj]);
+                }
+                loss_sum += student.train_step(&bx, &by, chunk.len())? as f64;
+                batches += 1;
+            }
+        }
+        let line = DistillLine {
+            iteration: it,
+            beta,
+            loss_new,
+            loss_train: (loss_sum / batches.max(1) as f64) as f32,
+            dataset_rows: total,
+            episodes,
+            success_rate: (episodes > 0).then(|| successes as f64 / episodes as f64),
+            collect_time_s,
+            learn_time_s: t1.elapsed().as_secs_f64(),
+        };
+        writeln!(log, "{}", serde_json::to_string(&line)?)?;
+        bar.set_message(format!(
+            "beta {beta:.2} loss {:.4} success {}",
+            line.loss_new,
+            line.success_rate
+                .map_or_else(|| "-".to_string(), |s| format!("{s:.2}"))
+        ));
+        bar.inc(1);
+        if a.no_progress {
+            info!(
+                iteration = it,
+                beta,
+                loss = line.loss_new,
+                success = ?line.success_rate,
+                "distill"
+            );
+        }
+        // Save as we go: a stopped distillation leaves its latest student.
+        save(&a, &student, &prop_norm, &cfg, meta.iteration, it + 1)?;
+    }
+    bar.finish_and_clear();
+    println!(
+        "{}",
+        serde_json::json!({"student": a.out.join("student.json"), "iterations": cfg.iterations, "log": log_path})
+    );
+    Ok(())
+}
+
+fn save(
+    a: &DistillArgs,
+    student: &Student,
+    norm: &ObsNormalizer,
+    cfg: &DistillConfig,
+    teacher_iteration: u64,
+    iterations: u64,
+) -> Result<()> {
+    let weights = "student.safetensors";
+    write_atomic(&a.out.join(weights), &student.to_safetensors_bytes()?)?;
+    let meta = StudentMeta {
+        format: STUDENT_FORMAT.into(),
+        dims: student.dims(),
+        normalizer: norm.state().clone(),
+        weights_file: weights.into(),
+        teacher: a.teacher.clone(),
+        teacher_iteration,
+        iterations,
+        config: cfg.clone(),
+        task: a.task.clone(),
+        robot: a.robot.clone(),
+    };
+    write_atomic(
+        &a.out.join("student.json"),
+        &serde_json::to_vec_pretty(&meta)?,
+    )
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+/// A student saved by `warl distill`, from its directory or its student.json.
+pub fn load_student(p: &Path) -> Result<(Student, ObsNormalizer, StudentMeta)> {
+    let json = if p.is_dir() {
+        p.join("student.json")
+    } else {
+        p.to_path_buf()
+    };
+    let meta: StudentMeta = serde_json::from_slice(
+        &std::fs::read(&json).with_context(|| format!("reading {}", json.display()))?,
+    )
+    .with_context(|| format!("{} is not a warl student", json.display()))?;
+    anyhow::ensure!(
+        meta.format == STUDENT_FORMAT,
+        "{}: format `{}`, expected `{STUDENT_FORMAT}`",
+        json.display(),
+        meta.format
+    );
+    let dir = json.parent().unwrap_or(Path::new("."));
+    let w = dir.join(&meta.weights_file);
+    let student = Student::from_safetensors_bytes(
+        &std::fs::read(&w).with_context(|| format!("reading {}", w.display()))?,
+    )
+    .with_context(|| format!("loading {}", w.display()))?;
+    anyhow::ensure!(
+        student.dims() == meta.dims,
+        "{}: dims {:?} disagree with the weights' {:?}",
+        json.display(),
+        meta.dims,
+        student.dims()
+    );
+    let norm = ObsNormalizer::from_state(meta.normalizer.clone())
+        .with_context(|| format!("{}: normalizer", json.display()))?;
+    anyhow::ensure!(
+        norm.dim() == meta.dims.prop_dim,
+        "{}: normalizer has {} dims, o_prop {}",
+        json.display(),
+        norm.dim(),
+        meta.dims.prop_dim
+    );
+    Ok((student, norm, meta))
+}
+
+/// Whether `p` names a student (its directory holds student.json, or it is one).
+pub fn is_student(p: &Path) -> bool {
+    p.join("student.json").exists() || p.file_name().is_some_and(|f| f == "student.json")
+}

@@ -1,0 +1,175 @@
+//! `warl distill` end to end: a short `warl train` gives a teacher, DAgger fits a student
+//! pi_s(a | o_prop history) to it, and `warl eval` runs the student; bad inputs are errors
+//! naming what is wrong.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+
+#[test]
+fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
+    let t0 = Instant::now();
+    let tmp = TempDir::new("distill");
+    let mut over = small_nets();
+    let int = |v: i64| toml::Value::Integer(v);
+    over.push(("distill.hidden", toml::Value::Array(vec![int(64), int(64)])));
+    over.push(("distill.envs", int(16)));
+    over.push(("distill.steps_per_iteration", int(24)));
+    over.push(("distill.minibatch", int(128)));
+    over.push(("distill.epochs", int(4)));
+    over.push(("distill.history", int(3)));
+    over.push(("distill.beta_iterations", int(2)));
+    let cfg = train_config(tmp.path(), "train.toml", &over)
+        .display()
+        .to_string();
+    let runs = tmp.join("runs");
+    let r = warl(
+        &args(&[
+            "train",
+            "--run",
+            "t",
+            "--runs-dir",
+            &runs.display().to_string(),
+            "--config",
+            &cfg,
+            "--task",
+            "reach",
+            "--iterations",
+            "2",
+            "--envs",
+            "4",
+            "--actors",
+            "1",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(45),
+    );
+    assert!(r.status.success(), "train failed:\n{}", r.stderr);
+    let teacher = runs.join("t").display().to_string();
+    let out = tmp.join("student");
+    let distill_on = |task: &str, extra: &[&str]| {
+        let mut a = args(&[
+            "distill",
+            "--teacher",
+            &teacher,
+            "--task",
+            task,
+            "--config",
+            &cfg,
+            "--out",
+            &out.display().to_string(),
+            "--no-progress",
+        ]);
+        a.extend(args(extra));
+        warl(&a, tmp.path(), Duration::from_secs(60))
+    };
+    let distill = |extra: &[&str]| distill_on("reach", extra);
+
+    let r = distill(&["--iterations", "6"]);
+    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("distill.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 6);
+    let loss = |i: usize| lines[i]["loss_new"].as_f64().unwrap();
+    eprintln!(
+        "loss on new states: {:?}",
+        (0..6).map(loss).collect::<Vec<_>>()
+    );
+    // The untrained student's error on the teacher's labels, against its error on fresh
+    // states after five iterations of regression (while it acts itself: beta 0 from 2).
+    assert!(
+        loss(5) < 0.5 * loss(0),
+        "DAgger must fit the teacher: {} -> {}",
+        loss(0),
+        loss(5)
+    );
+    assert_eq!(lines[0]["beta"].as_f64(), Some(1.0));
+    assert_eq!(lines[2]["beta"].as_f64(), Some(0.0));
+    let meta = read_json(&out.join("student.json"));
+    assert_eq!(meta["format"], "warl-student-v1", "{meta}");
+    // reach on the Go2: o_prop = omega, g, e_dof, qdot, phi = 3 + 3 + 12 + 12 + 1.
+    assert_eq!(meta["dims"]["prop_dim"].as_u64(), Some(31), "{meta}");
+    assert_eq!(meta["dims"]["history"].as_u64(), Some(3), "{meta}");
+    assert_eq!(meta["normalizer"]["mean"].as_array().unwrap().len(), 31);
+    assert_eq!(meta["iterations"].as_u64(), Some(6));
+
+    let eval = |checkpoint: &str, extra: &[&str]| {
+        let mut a = args(&[
+            "eval",
+            "--checkpoint",
+            checkpoint,
+            "--task",
+            "reach",
+            "--episodes",
+            "8",
+            "--envs",
+            "8",
+            "--json",
+        ]);
+        a.extend(args(extra));
+        warl(&a, tmp.path(), Duration::from_secs(30))
+    };
+    let student = out.display().to_string();
+    let r = eval(&student, &[]);
+    assert!(
+        r.status.success(),
+        "eval of the student failed:\n{}",
+        r.stderr
+    );
+    let rep: serde_json::Value = serde_json::from_str(r.stdout.trim().lines().last().unwrap())
+        .unwrap_or_else(|e| panic!("eval JSON: {e}: {}", r.stdout));
+    assert_eq!(rep["episodes"].as_u64(), Some(8), "{rep}");
+    assert_eq!(rep["alpha"].as_f64(), Some(0.0), "{rep}");
+
+    // Bad input: named, no panic, nothing saved lost.
+    let before = std::fs::read(out.join("student.safetensors")).unwrap();
+    for (what, r, want) in [
+        (
+            "student with --alpha",
+            eval(&student, &["--alpha", "0.5"]),
+            "student has no wrench",
+        ),
+        (
+            "--history 0",
+            distill(&["--history", "0"]),
+            "distill.history",
+        ),
+        (
+            "teacher on another task",
+            distill_on("backflip", &[]),
+            "--teacher expects obs",
+        ),
+        (
+            "an --out that holds a student",
+            distill(&["--iterations", "1"]),
+            "already holds a student",
+        ),
+        (
+            "a corrupt student",
+            {
+                let bad = tmp.join("bad-student");
+                std::fs::create_dir_all(&bad).unwrap();
+                std::fs::copy(out.join("student.json"), bad.join("student.json")).unwrap();
+                std::fs::write(bad.join("student.safetensors"), &before[..100]).unwrap();
+                eval(&bad.display().to_string(), &[])
+            },
+            "student.safetensors",
+        ),
+    ] {
+        assert!(!r.status.success(), "{what} must fail");
+        assert!(r.stderr.contains(want), "{what}: {}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{what}: {}", r.stderr);
+    }
+    assert_eq!(
+        std::fs::read(out.join("student.safetensors")).unwrap(),
+        before,
+        "a refused distill leaves the saved student as it was"
+    );
+    eprintln!("distill test: {:?}", t0.elapsed());
+}
