@@ -127,6 +127,7 @@ pub struct Student {
     mlp: Mlp,
     adam: Adam,
     device: Device,
+    saturation: Option<f32>,
 }
 
 impl Student {
@@ -145,7 +146,17 @@ impl Student {
             mlp,
             adam: Adam::new(learning_rate),
             device,
+            saturation: None,
         })
+    }
+
+    /// The action magnitude beyond which the environment saturates (eq. (2): |lambda a| = 1,
+    /// so `1 / lambda`). With it the regression error is `y - clamp(t)`, and 0 where student
+    /// and teacher are both beyond the bound on the same side: they command the same joint
+    /// target. Clipping the labels alone made the fitted means fall short of the bound
+    /// exactly where the teacher pushes hardest (the jump), and the student stopped jumping.
+    pub fn set_saturation(&mut self, bound: Option<f32>) {
+        self.saturation = bound;
     }
 
     pub fn dims(&self) -> StudentDims {
@@ -180,7 +191,7 @@ impl Student {
     pub fn loss(&self, x: &[f32], target: &[f32], n: usize) -> Result<f32> {
         check_len("student target", target.len(), n * self.dims.num_joints)?;
         let y = self.act(x, n)?;
-        Ok(mse(&y, target))
+        Ok(mse(&y, target, self.saturation))
     }
 
     /// One Adam step on the mean squared error to `target`; returns the loss before it.
@@ -193,10 +204,14 @@ impl Student {
         }
         let (y, tape) = self.mlp.forward_train(&self.input(x, n)?)?;
         let y = with_slice(&y, |s| s.to_vec())?;
-        let loss = mse(&y, target);
+        let loss = mse(&y, target, self.saturation);
         // d/dy mean((y - t)^2) = 2 (y - t) / (n * num_joints).
         let k = 2.0 / y.len() as f32;
-        let d: Vec<f32> = y.iter().zip(target).map(|(a, b)| k * (a - b)).collect();
+        let d: Vec<f32> = y
+            .iter()
+            .zip(target)
+            .map(|(a, b)| k * err(*a, *b, self.saturation))
+            .collect();
         let d = Tensor::from_vec(d, (n, self.dims.num_joints), &self.device)?;
         let mut grads = Vec::with_capacity(2 * self.mlp.layers.len());
         for g in self.mlp.backward(&tape, &d)? {
@@ -272,9 +287,22 @@ impl Student {
     }
 }
 
-fn mse(y: &[f32], t: &[f32]) -> f32 {
-    let s: f64 = y.iter().zip(t).map(|(a, b)| ((a - b) as f64).powi(2)).sum();
+fn mse(y: &[f32], t: &[f32], saturation: Option<f32>) -> f32 {
+    let s: f64 = y
+        .iter()
+        .zip(t)
+        .map(|(a, b)| (err(*a, *b, saturation) as f64).powi(2))
+        .sum();
     (s / y.len().max(1) as f64) as f32
+}
+
+/// Student output minus label, saturation-aware (see [`Student::set_saturation`]).
+fn err(y: f32, t: f32, saturation: Option<f32>) -> f32 {
+    match saturation {
+        Some(m) if (t >= m && y >= m) || (t <= -m && y <= -m) => 0.0,
+        Some(m) => y - t.clamp(-m, m),
+        None => y - t,
+    }
 }
 
 /// The last `history` o_prop rows of each of `n` robots, as the student's input rows.
@@ -387,6 +415,17 @@ mod tests {
             e.contains("format"),
             "an actor-critic file is not a student: {e}"
         );
+    }
+
+    #[test]
+    fn saturated_actions_on_the_same_side_cost_nothing() {
+        assert_eq!(err(5.0, 9.0, Some(4.0)), 0.0, "both saturate high");
+        assert_eq!(err(-4.5, -7.0, Some(4.0)), 0.0, "both saturate low");
+        assert_eq!(err(3.0, 9.0, Some(4.0)), -1.0, "short of the bound");
+        assert_eq!(err(5.0, -9.0, Some(4.0)), 9.0, "opposite sides");
+        assert_eq!(err(5.0, 2.0, Some(4.0)), 3.0, "label inside the range");
+        assert_eq!(err(5.0, 9.0, None), -4.0, "no bound: plain error");
+        assert_eq!(mse(&[5.0, 3.0], &[9.0, 9.0], Some(4.0)), 0.5);
     }
 
     #[test]

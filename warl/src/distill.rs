@@ -5,9 +5,9 @@
 //!
 //! Each iteration every robot runs `steps_per_iteration` policy steps, executing the
 //! teacher's action with probability beta (1 -> 0 over `beta_iterations`) and the student's
-//! otherwise; every visited state is labelled with the teacher's action (clipped where eq. (2)
-//! saturates), kept for the last
-//! `dataset_iterations` iterations, and regressed on (mean squared error, Adam). No wrench
+//! otherwise; every visited state is labelled with the teacher's action, kept for the last
+//! `dataset_iterations` iterations, and regressed on (squared error that ignores actions beyond
+//! eq. (2)'s saturation on the teacher's side, Adam). No wrench
 //! is applied: the teacher is the final, joint-only policy.
 
 use std::collections::VecDeque;
@@ -163,6 +163,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
         num_joints: nj,
     };
     let mut student = Student::new(dims, &cfg.hidden, cfg.learning_rate, a.seed)?;
+    // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
+    student.set_saturation(Some(1.0 / env.spec.cfg.sim.lambda_joint));
     let prop_norm = prop_normalizer(&norm, prop_dim)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let log_path = a.out.join("distill.jsonl");
@@ -178,7 +180,6 @@ pub fn run(a: DistillArgs) -> Result<()> {
     );
 
     let din = dims.input_dim();
-    let a_max = 1.0 / env.spec.cfg.sim.lambda_joint;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed ^ 0x5EED);
     let mut hist = PropHistory::new(n, prop_dim, cfg.history);
     let mut obs = vec![0.0f32; n * od];
@@ -212,11 +213,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         );
         let (mut episodes, mut successes) = (0usize, 0usize);
         for _ in 0..cfg.steps_per_iteration {
-            let (mut label, _) = teacher.act_deterministic(&obs, n)?;
-            // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint
-            // target, so the label is the teacher's mean action clipped there (unclipped,
-            // saturated means of 2-3x the range dominated the squared error).
-            label.iter_mut().for_each(|x| *x = x.clamp(-a_max, a_max));
+            let (label, _) = teacher.act_deterministic(&obs, n)?;
             let mine = student.act(hist.rows(), n)?;
             xs.extend_from_slice(hist.rows());
             ys.extend_from_slice(&label);
