@@ -21,6 +21,10 @@ use crate::mlp::{with_slice, Mlp};
 use crate::st::{self, Array};
 
 const FORMAT: &str = "warl-student-v1";
+/// Sanity bounds for configs and student files (a crafted file must not allocate terabytes).
+const MAX_HISTORY: usize = 1000;
+const MAX_ENVS: usize = 65536;
+const MAX_WIDTH: usize = 65536;
 
 /// `[distill]` in the training config: the teacher-student step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -71,8 +75,11 @@ impl DistillConfig {
                 "distill.{field}: {why}"
             )))
         };
-        if self.history == 0 {
-            return bad("history", "must be at least 1");
+        if !(1..=MAX_HISTORY).contains(&self.history) {
+            return bad("history", &format!("must be in 1..={MAX_HISTORY}"));
+        }
+        if self.envs > MAX_ENVS {
+            return bad("envs", &format!("must be at most {MAX_ENVS}"));
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", "needs at least one layer, each of width > 0");
@@ -132,9 +139,14 @@ pub struct Student {
 
 impl Student {
     pub fn new(dims: StudentDims, hidden: &[usize], learning_rate: f32, seed: u64) -> Result<Self> {
-        if dims.prop_dim == 0 || dims.history == 0 || dims.num_joints == 0 {
+        let ok = |v: usize| (1..=MAX_WIDTH).contains(&v);
+        let sane = ok(dims.prop_dim)
+            && ok(dims.num_joints)
+            && (1..=MAX_HISTORY).contains(&dims.history)
+            && hidden.iter().all(|w| ok(*w));
+        if !sane {
             return Err(LearnerError::InvalidInput(format!(
-                "student dims must be > 0, got {dims:?}"
+                "student dims {dims:?} / hidden {hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY})"
             )));
         }
         let device = Device::Cpu;
@@ -418,6 +430,45 @@ mod tests {
     }
 
     #[test]
+    fn with_saturation_the_fit_may_overshoot_a_saturated_label() {
+        // Labels at +-3 with the bound at 1: any output beyond +-1 on the label's side is
+        // the same command, so training drives the loss to 0 with outputs past the bound.
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let n = 64;
+        let d = dims();
+        let x: Vec<f32> = (0..n * d.input_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let t: Vec<f32> = x
+            .chunks(d.input_dim())
+            .flat_map(|r| if r[0] > 0.0 { [3.0, -3.0] } else { [-3.0, 3.0] })
+            .collect();
+        let mut s = Student::new(d, &[32, 32], 3e-3, 0).unwrap();
+        s.set_saturation(Some(1.0));
+        for _ in 0..300 {
+            s.train_step(&x, &t, n).unwrap();
+        }
+        assert!(s.loss(&x, &t, n).unwrap() < 1e-3);
+        let y = s.act(&x, n).unwrap();
+        let beyond = y
+            .iter()
+            .zip(&t)
+            .filter(|(a, b)| **a * **b > 0.0 && a.abs() >= 1.0)
+            .count();
+        assert!(
+            beyond >= y.len() * 95 / 100,
+            "outputs beyond the bound: {y:?}"
+        );
+        // The same first step without the bound moves the weights differently.
+        let mut plain = Student::new(d, &[32, 32], 3e-3, 0).unwrap();
+        plain.train_step(&x, &t, n).unwrap();
+        let mut sat = Student::new(d, &[32, 32], 3e-3, 0).unwrap();
+        sat.set_saturation(Some(1.0));
+        sat.train_step(&x, &t, n).unwrap();
+        assert_ne!(plain.act(&x, n).unwrap(), sat.act(&x, n).unwrap());
+    }
+
+    #[test]
     fn saturated_actions_on_the_same_side_cost_nothing() {
         assert_eq!(err(5.0, 9.0, Some(4.0)), 0.0, "both saturate high");
         assert_eq!(err(-4.5, -7.0, Some(4.0)), 0.0, "both saturate low");
@@ -448,6 +499,24 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("distill.minibatch"));
+        let c = DistillConfig {
+            history: 1_000_000,
+            ..Default::default()
+        };
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("distill.history"));
+        let huge = StudentDims {
+            prop_dim: 31,
+            history: usize::MAX,
+            num_joints: 12,
+        };
+        assert!(
+            Student::new(huge, &[8], 1e-3, 0).is_err(),
+            "no overflow, no allocation"
+        );
         let c = DistillConfig::default();
         c.validate().unwrap();
         assert_eq!(c.beta(0), 1.0);

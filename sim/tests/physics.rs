@@ -437,6 +437,28 @@ fn peak_base_height_is_the_stand_height_or_the_ballistic_apex() {
         r.com_max,
         z_end + flight
     );
+    // The peak restarts with each episode: after the pushed one the robot stands again.
+    let mut env = warl_sim::VecEnv::new(c.clone(), 1, 1, 3, false).unwrap();
+    env.set_wrench_source(warl_sim::WrenchSource::Replay {
+        scale: 1.0,
+        saved: std::sync::Arc::new(vec![[0.0, 0.0, 2.0 * m * g, 0.0, 0.0, 0.0]; push_steps]),
+    });
+    let a = vec![0.0; env.action_dim()];
+    let mut peaks = Vec::new();
+    while peaks.len() < 2 {
+        let out = env.step(&a).unwrap();
+        if let Some(e) = out.episodes.first() {
+            peaks.push(e.peak_base_height_m);
+            env.set_wrench_source(warl_sim::WrenchSource::None);
+        }
+    }
+    assert!(peaks[0] > r.z0 + 0.3, "pushed episode peak {}", peaks[0]);
+    assert!(
+        (peaks[1] - r.z0).abs() < 0.03,
+        "the next episode stands: peak {} vs start {}",
+        peaks[1],
+        r.z0
+    );
     let rise = r.com_max - r.com0;
     assert!(
         (0.392..0.392 + 0.1).contains(&rise),

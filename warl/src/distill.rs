@@ -6,8 +6,8 @@
 //! Each iteration every robot runs `steps_per_iteration` policy steps, executing the
 //! teacher's action with probability beta (1 -> 0 over `beta_iterations`) and the student's
 //! otherwise; every visited state is labelled with the teacher's action, kept for the last
-//! `dataset_iterations` iterations, and regressed on (squared error that ignores actions beyond
-//! eq. (2)'s saturation on the teacher's side, Adam). No wrench
+//! `dataset_iterations` iterations, and regressed on with Adam (squared error, zero where
+//! student and teacher both lie beyond eq. (2)'s saturation on the same side). No wrench
 //! is applied: the teacher is the final, joint-only policy.
 
 use std::collections::VecDeque;
@@ -34,10 +34,12 @@ pub struct DistillArgs {
     /// joint policy pi_j acts and labels; the curriculum should be done).
     #[arg(long)]
     pub teacher: PathBuf,
-    #[arg(long, default_value = "reach")]
-    pub task: String,
-    #[arg(long, default_value = "go2")]
-    pub robot: String,
+    /// Task (default: the teacher run's, from its run.json).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Robot (default: the teacher run's).
+    #[arg(long)]
+    pub robot: Option<String>,
     /// Where the student goes: student.json, student.safetensors, distill.jsonl.
     #[arg(long)]
     pub out: PathBuf,
@@ -127,7 +129,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e} (flags --iterations/--envs/--history or [distill])"))?;
     anyhow::ensure!(a.threads >= 1, "--threads: must be at least 1");
     let (teacher, norm, meta) = crate::eval::load(&a.teacher).context("--teacher")?;
-    let mut env_cfg = EnvConfig::load(&a.robot, &a.task)?;
+    let (task, robot) = teacher_task(&a)?;
+    let mut env_cfg = EnvConfig::load(&robot, &task)?;
     if let Some(v) = a.reset_velocity_noise {
         env_cfg.task.reset_velocity_noise_m_s = v;
         env_cfg
@@ -142,11 +145,9 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let td = teacher.dims();
     anyhow::ensure!(
         td.obs_dim == od && td.num_joints == nj,
-        "--teacher expects obs {} / joints {}, task `{}` on `{}` has {od} / {nj}",
+        "--teacher expects obs {} / joints {}, task `{task}` on `{robot}` has {od} / {nj}",
         td.obs_dim,
         td.num_joints,
-        a.task,
-        a.robot
     );
     anyhow::ensure!(
         !a.out.join("student.json").exists(),
@@ -297,7 +298,15 @@ pub fn run(a: DistillArgs) -> Result<()> {
             );
         }
         // Save as we go: a stopped distillation leaves its latest student.
-        save(&a, &student, &prop_norm, &cfg, meta.iteration, it + 1)?;
+        save(
+            &a,
+            (&task, &robot),
+            &student,
+            &prop_norm,
+            &cfg,
+            meta.iteration,
+            it + 1,
+        )?;
     }
     bar.finish_and_clear();
     println!(
@@ -309,6 +318,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
 
 fn save(
     a: &DistillArgs,
+    (task, robot): (&str, &str),
     student: &Student,
     norm: &ObsNormalizer,
     cfg: &DistillConfig,
@@ -326,13 +336,38 @@ fn save(
         teacher_iteration,
         iterations,
         config: cfg.clone(),
-        task: a.task.clone(),
-        robot: a.robot.clone(),
+        task: task.to_string(),
+        robot: robot.to_string(),
     };
     write_atomic(
         &a.out.join("student.json"),
         &serde_json::to_vec_pretty(&meta)?,
     )
+}
+
+/// --task / --robot, or the teacher run's (its run.json beside checkpoints/), so that a
+/// forgotten flag does not distil on another task with the same observation size.
+fn teacher_task(a: &DistillArgs) -> Result<(String, String)> {
+    let run_json = [a.teacher.join("run.json"), a.teacher.join("../run.json")]
+        .into_iter()
+        .chain(a.teacher.parent().map(|p| p.join("../run.json")))
+        .find(|p| p.is_file());
+    let recorded: Option<serde_json::Value> = run_json
+        .as_ref()
+        .and_then(|p| std::fs::read(p).ok())
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let field = |flag: &Option<String>, key: &str| -> Result<String> {
+        if let Some(v) = flag {
+            return Ok(v.clone());
+        }
+        recorded
+            .as_ref()
+            .and_then(|r| r[key].as_str().map(str::to_string))
+            .with_context(|| {
+                format!("--{key}: not given, and the teacher's run.json does not name one")
+            })
+    };
+    Ok((field(&a.task, "task")?, field(&a.robot, "robot")?))
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -74,6 +74,9 @@ struct EvalReport {
     /// The task's start-velocity noise in effect (m/s, 0: every episode starts at rest).
     reset_velocity_noise_m_s: f32,
     checkpoint_iteration: u64,
+    /// A student's DAgger iterations (checkpoint_iteration is then its teacher's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    distill_iterations: Option<u64>,
     task: String,
     robot: String,
 }
@@ -163,7 +166,10 @@ fn saved_wrench(checkpoint: &Path) -> Result<Vec<[f32; 6]>> {
 
 /// Episodes of a `warl train` checkpoint's policy: pi_j, with pi_w at --alpha or the
 /// replayed W_saved at --replay.
-fn teacher_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>, u64)> {
+fn teacher_episodes(
+    a: &EvalArgs,
+    cfg: EnvConfig,
+) -> Result<(Vec<EpisodeReport>, u64, Option<u64>)> {
     let (model, norm, meta) = load(&a.checkpoint)?;
     let has_wrench = model.has_wrench();
     anyhow::ensure!(
@@ -227,11 +233,14 @@ fn teacher_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>,
         let out = env.step(&actions)?;
         reports.extend(out.episodes.iter().cloned());
     }
-    Ok((reports, meta.iteration))
+    Ok((reports, meta.iteration, None))
 }
 
 /// Episodes of a `warl distill` student, pi_s(a | o_prop history): no wrench, mean action.
-fn student_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>, u64)> {
+fn student_episodes(
+    a: &EvalArgs,
+    cfg: EnvConfig,
+) -> Result<(Vec<EpisodeReport>, u64, Option<u64>)> {
     anyhow::ensure!(
         a.alpha == 0.0 && a.replay.is_none(),
         "--alpha / --replay: a student has no wrench"
@@ -241,6 +250,15 @@ fn student_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>,
         "--stochastic: a student is deterministic (it regresses the teacher's mean action)"
     );
     let (student, norm, meta) = crate::distill::load_student(&a.checkpoint)?;
+    if meta.task != a.task || meta.robot != a.robot {
+        tracing::warn!(
+            student_task = %meta.task,
+            student_robot = %meta.robot,
+            task = %a.task,
+            robot = %a.robot,
+            "evaluating a student on another task or robot than it was distilled on"
+        );
+    }
     let d = student.dims();
     let (prop_dim, _) = warl_sim::task::obs_dims(cfg.task.kind, cfg.robot.num_joints());
     let mut env = VecEnv::new(cfg, a.envs, a.threads, a.seed, false)?;
@@ -282,7 +300,7 @@ fn student_episodes(a: &EvalArgs, cfg: EnvConfig) -> Result<(Vec<EpisodeReport>,
             push(&mut hist, env.observations(), i, fresh)?;
         }
     }
-    Ok((reports, meta.iterations))
+    Ok((reports, meta.teacher_iteration, Some(meta.iterations)))
 }
 
 pub fn run(a: EvalArgs) -> Result<()> {
@@ -298,7 +316,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
             .with_context(|| format!("--reset-velocity-noise {v}"))?;
     }
     let noise = cfg.task.reset_velocity_noise_m_s;
-    let (mut reports, iteration) = if crate::distill::is_student(&a.checkpoint) {
+    let (mut reports, iteration, distill_iterations) = if crate::distill::is_student(&a.checkpoint)
+    {
         student_episodes(&a, cfg)?
     } else {
         teacher_episodes(&a, cfg)?
@@ -349,6 +368,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         stochastic: a.stochastic,
         reset_velocity_noise_m_s: noise,
         checkpoint_iteration: iteration,
+        distill_iterations,
         task: a.task.clone(),
         robot: a.robot.clone(),
     };

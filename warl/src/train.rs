@@ -397,3 +397,16 @@ pub fn shutdown_on_signals() -> Arc<AtomicBool> {
     });
     flag
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `[distill]` may be absent from a config (serde fills it from code): the embedded
+    /// default file and the code must then agree, or the two would drift silently.
+    #[test]
+    fn embedded_distill_section_equals_the_code_defaults() {
+        let t = TrainConfig::load(None).unwrap();
+        assert_eq!(t.distill, warl_learner::DistillConfig::default());
+    }
+}

@@ -98,6 +98,31 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     assert_eq!(meta["dims"]["history"].as_u64(), Some(3), "{meta}");
     assert_eq!(meta["normalizer"]["mean"].as_array().unwrap().len(), 31);
     assert_eq!(meta["iterations"].as_u64(), Some(6));
+    assert_eq!(
+        (meta["task"].as_str(), meta["robot"].as_str()),
+        (Some("reach"), Some("go2"))
+    );
+    // Without --task / --robot the teacher run's (run.json) are used.
+    let out2 = tmp.join("student2").display().to_string();
+    let r = warl(
+        &args(&[
+            "distill",
+            "--teacher",
+            &teacher,
+            "--config",
+            &cfg,
+            "--out",
+            &out2,
+            "--iterations",
+            "1",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(30),
+    );
+    assert!(r.status.success(), "distill without --task:\n{}", r.stderr);
+    let meta2 = read_json(&tmp.join("student2/student.json"));
+    assert_eq!(meta2["task"], "reach", "{meta2}");
 
     let eval = |checkpoint: &str, extra: &[&str]| {
         let mut a = args(&[
@@ -126,6 +151,12 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         .unwrap_or_else(|e| panic!("eval JSON: {e}: {}", r.stdout));
     assert_eq!(rep["episodes"].as_u64(), Some(8), "{rep}");
     assert_eq!(rep["alpha"].as_f64(), Some(0.0), "{rep}");
+    assert_eq!(rep["distill_iterations"].as_u64(), Some(6), "{rep}");
+    assert_eq!(
+        rep["checkpoint_iteration"].as_u64(),
+        Some(2),
+        "the teacher's: {rep}"
+    );
 
     // Bad input: named, no panic, nothing saved lost.
     let before = std::fs::read(out.join("student.safetensors")).unwrap();

@@ -39,6 +39,7 @@ fn resume_continues_iteration_lr_and_curriculum() {
     // with its persisted one, and the run's config.toml must say so.
     let mut over2 = over.clone();
     over2.push(("curriculum.gamma", toml::Value::Float(0.55)));
+    over2.push(("run.keep_checkpoints", toml::Value::Integer(7)));
     let cfg2 = train_config(tmp.path(), "train2.toml", &over2)
         .display()
         .to_string();
@@ -157,8 +158,8 @@ fn resume_continues_iteration_lr_and_curriculum() {
     );
     assert_ne!(snap["curriculum"]["gamma"].as_float(), Some(0.55));
     assert_eq!(
-        snap["ppo"]["num_mini_batches"].as_integer(),
-        Some(1),
+        snap["run"]["keep_checkpoints"].as_integer(),
+        Some(7),
         "the other sections are the resume's config"
     );
 
