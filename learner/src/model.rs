@@ -387,18 +387,9 @@ impl ActorCritic {
     /// metadata), e.g. in an actor process.
     pub fn from_safetensors_bytes(bytes: &[u8]) -> Result<Self> {
         let (_, meta) = st::decode(bytes)?;
-        if meta.get("format").map(String::as_str) != Some(FORMAT) {
-            return Err(LearnerError::Checkpoint(format!(
-                "metadata `format` is {:?}, expected {FORMAT:?}",
-                meta.get("format")
-            )));
-        }
-        let field = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{k}`")))
-        };
-        let dims: ModelDims = serde_json::from_str(field("dims")?)?;
-        let config: PolicyConfig = serde_json::from_str(field("policy")?)?;
+        st::check_format(&meta, "metadata", FORMAT)?;
+        let dims: ModelDims = serde_json::from_str(st::meta_field(&meta, "dims")?)?;
+        let config: PolicyConfig = serde_json::from_str(st::meta_field(&meta, "policy")?)?;
         let mut m = Self::new(
             dims.obs_dim,
             dims.num_joints,

@@ -93,3 +93,21 @@ pub(crate) fn check_layout(
         )))
     }
 }
+
+/// Errors unless the metadata's `format` is `want` (`what` names the file's kind).
+pub(crate) fn check_format(meta: &HashMap<String, String>, what: &str, want: &str) -> Result<()> {
+    if meta.get("format").map(String::as_str) != Some(want) {
+        return Err(LearnerError::Checkpoint(format!(
+            "{what} `format` is {:?}, expected {want:?}",
+            meta.get("format")
+        )));
+    }
+    Ok(())
+}
+
+/// The metadata value `key`, or an error naming it.
+pub(crate) fn meta_field<'a>(meta: &'a HashMap<String, String>, key: &str) -> Result<&'a str> {
+    meta.get(key)
+        .map(String::as_str)
+        .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{key}`")))
+}

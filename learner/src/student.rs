@@ -258,18 +258,9 @@ impl Student {
     /// checked. The optimiser starts afresh (a loaded student is for acting).
     pub fn from_safetensors_bytes(bytes: &[u8]) -> Result<Self> {
         let (arrays, meta) = st::decode(bytes)?;
-        if meta.get("format").map(String::as_str) != Some(FORMAT) {
-            return Err(LearnerError::Checkpoint(format!(
-                "metadata `format` is {:?}, expected {FORMAT:?}",
-                meta.get("format")
-            )));
-        }
-        let field = |k: &str| {
-            meta.get(k)
-                .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{k}`")))
-        };
-        let dims: StudentDims = serde_json::from_str(field("dims")?)?;
-        let hidden: Vec<usize> = serde_json::from_str(field("hidden")?)?;
+        st::check_format(&meta, "metadata", FORMAT)?;
+        let dims: StudentDims = serde_json::from_str(st::meta_field(&meta, "dims")?)?;
+        let hidden: Vec<usize> = serde_json::from_str(st::meta_field(&meta, "hidden")?)?;
         if hidden.is_empty() || hidden.contains(&0) {
             return Err(LearnerError::Checkpoint(format!(
                 "metadata `hidden` {hidden:?}: needs layers of width > 0"
@@ -349,6 +340,17 @@ impl PropHistory {
         } else {
             row.copy_within(d.., 0);
             row[(h - 1) * d..].copy_from_slice(prop);
+        }
+    }
+
+    /// Appends every robot's o_prop, the first `prop_dim` entries of its row of `rows`
+    /// (`stride` per robot, e.g. a whole normalised observation); a robot whose episode
+    /// ended (`ended(i)`, or every robot at the start) restarts its history.
+    pub fn push_rows(&mut self, rows: &[f32], stride: usize, ended: impl Fn(usize) -> bool) {
+        debug_assert!(stride >= self.prop_dim && rows.len() == self.n * stride);
+        for i in 0..self.n {
+            let row = &rows[i * stride..i * stride + self.prop_dim];
+            self.push(i, row, ended(i));
         }
     }
 

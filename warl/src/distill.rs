@@ -190,9 +190,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         Ok(())
     };
     normalize(env.observations(), &mut obs)?;
-    for i in 0..n {
-        hist.push(i, &obs[i * od..i * od + prop_dim], true);
-    }
+    hist.push_rows(&obs, od, |_| true);
     let mut dataset: VecDeque<(Vec<f32>, Vec<f32>)> = VecDeque::new();
     let mut actions = vec![0.0f32; n * nj];
     let bar = if a.no_progress {
@@ -229,16 +227,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
             let out = env.step(&actions)?;
             episodes += out.episodes.len();
             successes += out.episodes.iter().filter(|e| e.success).count();
-            let done: Vec<bool> = out
-                .terminated
-                .iter()
-                .zip(&out.truncated)
-                .map(|(t, u)| *t || *u)
-                .collect();
-            normalize(env.observations(), &mut obs)?;
-            for (i, fresh) in done.into_iter().enumerate() {
-                hist.push(i, &obs[i * od..i * od + prop_dim], fresh);
-            }
+            normalize(&out.obs, &mut obs)?;
+            hist.push_rows(&obs, od, |i| out.terminated[i] || out.truncated[i]);
         }
         let collect_time_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();

@@ -275,30 +275,25 @@ fn student_episodes(
     env.set_iteration(meta.teacher_iteration);
     let (n, od) = (a.envs, env.obs_dim());
     let mut hist = warl_learner::PropHistory::new(n, prop_dim, d.history);
-    let mut prop = vec![0.0f32; prop_dim];
-    let mut push = |hist: &mut warl_learner::PropHistory, obs: &[f32], i: usize, fresh| {
-        prop.copy_from_slice(&obs[i * od..i * od + prop_dim]);
-        norm.normalize(&mut prop)?;
-        hist.push(i, &prop, fresh);
-        anyhow::Ok(())
+    // The student's normaliser covers o_prop only: cut each row, then normalise.
+    let mut props = vec![0.0f32; n * prop_dim];
+    let mut cut = |obs: &[f32]| {
+        for i in 0..n {
+            props[i * prop_dim..(i + 1) * prop_dim]
+                .copy_from_slice(&obs[i * od..i * od + prop_dim]);
+        }
+        norm.normalize(&mut props)?;
+        anyhow::Ok(props.clone())
     };
-    for i in 0..n {
-        push(&mut hist, env.observations(), i, true)?;
-    }
+    hist.push_rows(&cut(env.observations())?, prop_dim, |_| true);
     let mut reports = Vec::new();
     while reports.len() < a.episodes {
         let actions = student.act(hist.rows(), n)?;
         let out = env.step(&actions)?;
         reports.extend(out.episodes.iter().cloned());
-        let done: Vec<bool> = out
-            .terminated
-            .iter()
-            .zip(&out.truncated)
-            .map(|(t, u)| *t || *u)
-            .collect();
-        for (i, fresh) in done.into_iter().enumerate() {
-            push(&mut hist, env.observations(), i, fresh)?;
-        }
+        hist.push_rows(&cut(&out.obs)?, prop_dim, |i| {
+            out.terminated[i] || out.truncated[i]
+        });
     }
     Ok((reports, meta.teacher_iteration, Some(meta.iterations)))
 }
