@@ -25,7 +25,7 @@ use crate::config::PolicyConfig;
 use crate::distributions::log_prob_f32;
 use crate::error::{check_len, shape_err, LearnerError, Result};
 use crate::mlp::{with_slice, Mlp};
-use crate::st::{self, Array};
+use crate::st;
 
 /// Size of the wrench action: force (3), torque (3), scale (1).
 pub const WRENCH_DIM: usize = 7;
@@ -336,17 +336,7 @@ impl ActorCritic {
 
     /// Weights as safetensors bytes, with dims and policy config in the metadata.
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
-        let mut arrays = BTreeMap::new();
-        for (name, var) in self.named_vars() {
-            let t = var.as_tensor();
-            arrays.insert(
-                name,
-                Array {
-                    shape: t.dims().to_vec(),
-                    data: t.flatten_all()?.to_vec1()?,
-                },
-            );
-        }
+        let arrays = st::arrays_of(self.named_vars(), "")?;
         let mut meta = HashMap::new();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("dims".into(), serde_json::to_string(&self.dims)?);

@@ -111,3 +111,22 @@ pub(crate) fn meta_field<'a>(meta: &'a HashMap<String, String>, key: &str) -> Re
         .map(String::as_str)
         .ok_or_else(|| LearnerError::Checkpoint(format!("metadata lacks `{key}`")))
 }
+
+/// Named candle variables as arrays for [`encode`], each name given `prefix`.
+pub(crate) fn arrays_of(
+    vars: Vec<(String, candle_core::Var)>,
+    prefix: &str,
+) -> Result<BTreeMap<String, Array>> {
+    let mut arrays = BTreeMap::new();
+    for (name, var) in vars {
+        let t = var.as_tensor();
+        arrays.insert(
+            format!("{prefix}{name}"),
+            Array {
+                shape: t.dims().to_vec(),
+                data: t.flatten_all()?.to_vec1()?,
+            },
+        );
+    }
+    Ok(arrays)
+}

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::Adam;
 use crate::error::{check_len, LearnerError, Result};
 use crate::mlp::{with_slice, Mlp};
-use crate::st::{self, Array};
+use crate::st;
 
 const FORMAT: &str = "warl-student-v1";
 /// Sanity bounds for configs and student files (a crafted file must not allocate terabytes).
@@ -236,17 +236,7 @@ impl Student {
 
     /// Weights (safetensors), with the dims and hidden sizes as metadata.
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
-        let mut arrays = BTreeMap::new();
-        for (name, var) in self.mlp.named_vars() {
-            let t = var.as_tensor();
-            arrays.insert(
-                format!("pi_s.{name}"),
-                Array {
-                    shape: t.dims().to_vec(),
-                    data: t.flatten_all()?.to_vec1()?,
-                },
-            );
-        }
+        let arrays = st::arrays_of(self.mlp.named_vars(), "pi_s.")?;
         let mut meta = HashMap::new();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("dims".into(), serde_json::to_string(&self.dims)?);
@@ -487,29 +477,33 @@ mod tests {
             history: 0,
             ..Default::default()
         };
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("distill.history"));
-        let c = DistillConfig {
-            minibatch: 0,
-            ..Default::default()
+        let refused = |c: DistillConfig, field: &str| {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
         };
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("distill.minibatch"));
-        let c = DistillConfig {
-            history: 1_000_000,
-            ..Default::default()
-        };
-        assert!(c
-            .validate()
-            .unwrap_err()
-            .to_string()
-            .contains("distill.history"));
+        refused(c, "distill.history");
+        let d = DistillConfig::default;
+        refused(
+            DistillConfig {
+                minibatch: 0,
+                ..d()
+            },
+            "distill.minibatch",
+        );
+        refused(
+            DistillConfig {
+                history: 1_000_000,
+                ..d()
+            },
+            "distill.history",
+        );
+        refused(
+            DistillConfig {
+                envs: 1 << 20,
+                ..d()
+            },
+            "distill.envs",
+        );
         let huge = StudentDims {
             prop_dim: 31,
             history: usize::MAX,
