@@ -245,22 +245,8 @@ impl ActorCritic {
         }
     }
 
-    /// Row-major `[n, dim]` input as a tensor, after checking its length and finiteness.
     fn input(&self, what: &str, x: &[f32], n: usize, dim: usize) -> Result<Tensor> {
-        if n == 0 {
-            return Err(LearnerError::InvalidInput(format!(
-                "{what}: batch is empty"
-            )));
-        }
-        check_len(what, x.len(), n * dim)?;
-        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-            return Err(LearnerError::InvalidInput(format!(
-                "{what}: non-finite value at row {}, column {}",
-                i / dim,
-                i % dim
-            )));
-        }
-        Ok(Tensor::from_slice(x, (n, dim), &self.device)?)
+        batch_input(what, x, n, dim, &self.device)
     }
 
     /// Sample actions for `n` rows of `obs`; the critic sees `obs` too
@@ -404,6 +390,30 @@ impl ActorCritic {
 }
 
 /// Contiguous `f32` tensor data as a `Vec`.
+/// Row-major `[n, dim]` input as a tensor, after checking its length and finiteness.
+pub(crate) fn batch_input(
+    what: &str,
+    x: &[f32],
+    n: usize,
+    dim: usize,
+    device: &Device,
+) -> Result<Tensor> {
+    if n == 0 {
+        return Err(LearnerError::InvalidInput(format!(
+            "{what}: batch is empty"
+        )));
+    }
+    check_len(what, x.len(), n * dim)?;
+    if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        return Err(LearnerError::InvalidInput(format!(
+            "{what}: non-finite value at row {}, column {}",
+            i / dim,
+            i % dim
+        )));
+    }
+    Ok(Tensor::from_slice(x, (n, dim), device)?)
+}
+
 pub(crate) fn tensor_vec(t: &Tensor) -> Result<Vec<f32>> {
     with_slice(t, |s| s.to_vec())
 }

@@ -176,21 +176,7 @@ impl Student {
     }
 
     fn input(&self, x: &[f32], n: usize) -> Result<Tensor> {
-        let d = self.dims.input_dim();
-        if n == 0 {
-            return Err(LearnerError::InvalidInput(
-                "student input: batch is empty".into(),
-            ));
-        }
-        check_len("student input", x.len(), n * d)?;
-        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-            return Err(LearnerError::InvalidInput(format!(
-                "student input: non-finite value at row {}, column {}",
-                i / d,
-                i % d
-            )));
-        }
-        Ok(Tensor::from_slice(x, (n, d), &self.device)?)
+        crate::model::batch_input("student input", x, n, self.dims.input_dim(), &self.device)
     }
 
     /// Joint action means for `n` input rows.

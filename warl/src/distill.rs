@@ -131,13 +131,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let (teacher, norm, meta) = crate::eval::load(&a.teacher).context("--teacher")?;
     let (task, robot) = teacher_task(&a)?;
     let mut env_cfg = EnvConfig::load(&robot, &task)?;
-    if let Some(v) = a.reset_velocity_noise {
-        env_cfg.task.reset_velocity_noise_m_s = v;
-        env_cfg
-            .task
-            .validate()
-            .with_context(|| format!("--reset-velocity-noise {v}"))?;
-    }
+    crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;
     let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
     let n = cfg.envs;
     let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;

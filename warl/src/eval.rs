@@ -104,6 +104,18 @@ fn stats(v: impl Iterator<Item = f32>) -> Option<Stats> {
     })
 }
 
+/// `--reset-velocity-noise V` in place of the task's `reset_velocity_noise_m_s`, checked by
+/// the task's own validation and named after the flag that set it.
+pub fn override_reset_velocity_noise(cfg: &mut EnvConfig, v: Option<f32>) -> Result<()> {
+    if let Some(v) = v {
+        cfg.task.reset_velocity_noise_m_s = v;
+        cfg.task
+            .validate()
+            .with_context(|| format!("--reset-velocity-noise {v}"))?;
+    }
+    Ok(())
+}
+
 pub fn locate(p: &Path) -> PathBuf {
     if p.is_file() {
         p.to_path_buf()
@@ -303,13 +315,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.envs > 0, "--envs: must be at least 1");
     anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
     let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
-    if let Some(v) = a.reset_velocity_noise {
-        // The task's own check, named after the flag that set it.
-        cfg.task.reset_velocity_noise_m_s = v;
-        cfg.task
-            .validate()
-            .with_context(|| format!("--reset-velocity-noise {v}"))?;
-    }
+    override_reset_velocity_noise(&mut cfg, a.reset_velocity_noise)?;
     let noise = cfg.task.reset_velocity_noise_m_s;
     let (mut reports, iteration, distill_iterations) = if crate::distill::is_student(&a.checkpoint)
     {
