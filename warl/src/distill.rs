@@ -128,7 +128,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("{e} (flags --iterations/--envs/--history or [distill])"))?;
     anyhow::ensure!(a.threads >= 1, "--threads: must be at least 1");
-    let (teacher, norm, meta) = crate::eval::load(&a.teacher).context("--teacher")?;
+    let (teacher, norm, meta) = crate::eval::load(&a.teacher, "--teacher")?;
     let (task, robot) = teacher_task(&a)?;
     let mut env_cfg = EnvConfig::load(&robot, &task)?;
     crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;

@@ -126,26 +126,22 @@ pub fn locate(p: &Path) -> PathBuf {
     }
 }
 
-pub fn load(p: &Path) -> Result<(ActorCritic, ObsNormalizer, CheckpointMeta)> {
+/// A `warl train` checkpoint's policy; `flag` names the command-line option that gave
+/// `p` (`--checkpoint`, `--teacher`), so that errors point at what the user typed.
+pub fn load(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, CheckpointMeta)> {
     if !p.exists() {
         // Say what was asked for, not the `checkpoints/latest.json` guess below it (older
         // checkpoints are pruned: `[run] keep_checkpoints`).
         anyhow::bail!(
-            "--checkpoint: {} does not exist (a run directory, its checkpoints/ directory, or a checkpoint .json)",
+            "{flag}: {} does not exist (a run directory, its checkpoints/ directory, or a checkpoint .json)",
             p.display()
         );
     }
     let latest = locate(p);
     let meta: CheckpointMeta = serde_json::from_slice(
-        &std::fs::read(&latest)
-            .with_context(|| format!("--checkpoint: reading {}", latest.display()))?,
+        &std::fs::read(&latest).with_context(|| format!("{flag}: reading {}", latest.display()))?,
     )
-    .with_context(|| {
-        format!(
-            "--checkpoint: {} is not a warl checkpoint",
-            latest.display()
-        )
-    })?;
+    .with_context(|| format!("{flag}: {} is not a warl checkpoint", latest.display()))?;
     let dir = latest.parent().unwrap_or(Path::new("."));
     let wpath = dir.join(&meta.weights_file);
     let model = ActorCritic::from_safetensors_bytes(
@@ -182,7 +178,7 @@ fn teacher_episodes(
     a: &EvalArgs,
     cfg: EnvConfig,
 ) -> Result<(Vec<EpisodeReport>, u64, Option<u64>)> {
-    let (model, norm, meta) = load(&a.checkpoint)?;
+    let (model, norm, meta) = load(&a.checkpoint, "--checkpoint")?;
     let has_wrench = model.has_wrench();
     anyhow::ensure!(
         a.alpha == 0.0 || has_wrench,

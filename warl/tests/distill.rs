@@ -177,6 +177,22 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
             "--teacher expects obs",
         ),
         (
+            "a teacher that does not exist",
+            warl(
+                &args(&[
+                    "distill",
+                    "--teacher",
+                    &tmp.join("no-such-run").display().to_string(),
+                    "--out",
+                    &tmp.join("student3").display().to_string(),
+                    "--no-progress",
+                ]),
+                tmp.path(),
+                Duration::from_secs(30),
+            ),
+            "--teacher: ",
+        ),
+        (
             "an --out that holds a student",
             distill(&["--iterations", "1"]),
             "already holds a student",
@@ -196,6 +212,11 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         assert!(!r.status.success(), "{what} must fail");
         assert!(r.stderr.contains(want), "{what}: {}", r.stderr);
         assert!(!r.stderr.contains("panicked"), "{what}: {}", r.stderr);
+        assert!(
+            !what.starts_with("a teacher") || !r.stderr.contains("--checkpoint"),
+            "{what}: the error names the flag the user gave: {}",
+            r.stderr
+        );
     }
     assert_eq!(
         std::fs::read(out.join("student.safetensors")).unwrap(),
