@@ -288,6 +288,22 @@ fn load_policy(up: &PolicyUpdate, env: &VecEnv) -> Result<(ActorCritic, ObsNorma
             env.num_joints()
         )));
     }
+    // `collect` feeds the critic the policy's own observation and samples a wrench when
+    // the env takes one: a policy built otherwise would fail mid-collection (ending the
+    // actor) or fill batches the learner rejects.
+    if d.critic_obs_dim != d.obs_dim {
+        return Err(bad(format!(
+            "policy's critic reads {} dims, actors feed it the {}-dim observation",
+            d.critic_obs_dim, d.obs_dim
+        )));
+    }
+    let env_wrench = env.action_dim() - env.num_joints();
+    if d.wrench_dim != env_wrench {
+        return Err(bad(format!(
+            "policy has a {}-dim wrench head, this env takes {env_wrench} wrench actions",
+            d.wrench_dim
+        )));
+    }
     if up.obs_mean.len() != d.obs_dim || up.obs_var.len() != d.obs_dim {
         return Err(bad(format!(
             "normaliser has {} entries, obs_dim is {}",
@@ -447,7 +463,38 @@ pub fn collect(
 
 #[cfg(test)]
 mod tests {
-    use super::acts_on;
+    use super::{acts_on, load_policy};
+    use warl_learner::{ActorCritic, PolicyConfig};
+    use warl_proto::PolicyUpdate;
+    use warl_sim::{EnvConfig, VecEnv};
+
+    #[test]
+    fn policies_that_collect_could_not_run_are_rejected_up_front() {
+        let env = VecEnv::new(EnvConfig::load("go2", "reach").unwrap(), 1, 1, 0, true).unwrap();
+        let (od, nj) = (env.obs_dim(), env.num_joints());
+        let p = PolicyConfig {
+            actor_hidden: vec![8],
+            critic_hidden: vec![8],
+            init_noise_std: 1.0,
+            max_noise_std: None,
+        };
+        let update = |m: ActorCritic| PolicyUpdate {
+            version: 3,
+            attempt: 0,
+            weights: m.to_safetensors_bytes().unwrap(),
+            obs_mean: vec![0.0; od],
+            obs_var: vec![1.0; od],
+            obs_count: 1.0,
+        };
+        let ok = ActorCritic::new(od, nj, 7, od, &p, 0).unwrap();
+        assert!(load_policy(&update(ok), &env).is_ok());
+        let privileged_critic = ActorCritic::new(od, nj, 7, od + 5, &p, 0).unwrap();
+        let e = load_policy(&update(privileged_critic), &env).unwrap_err();
+        assert!(e.to_string().contains("critic reads"), "{e}");
+        let joint_only = ActorCritic::new(od, nj, 0, od, &p, 0).unwrap();
+        let e = load_policy(&update(joint_only), &env).unwrap_err();
+        assert!(e.to_string().contains("wrench head"), "{e}");
+    }
 
     #[test]
     fn acts_on_new_versions_and_republished_attempts_only() {

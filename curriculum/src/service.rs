@@ -68,13 +68,18 @@ pub fn state_message(run: &str, c: &SwitchingCurriculum, version: u64) -> Curric
     }
 }
 
+/// Where a run keeps its curriculum: `<run_dir>/curriculum.json`.
+pub fn state_path(run_dir: &std::path::Path) -> std::path::PathBuf {
+    run_dir.join("curriculum.json")
+}
+
 pub async fn run_curriculum(
     session: Session,
     cfg: CurriculumServiceConfig,
     shutdown: Arc<AtomicBool>,
 ) -> Result<SwitchingCurriculum, ServiceError> {
     let limits = Limits::default();
-    let path = cfg.run_dir.join("curriculum.json");
+    let path = state_path(&cfg.run_dir);
     let mut cur = if cfg.resume && path.exists() {
         let c = SwitchingCurriculum::load(&path)?;
         info!(
@@ -147,9 +152,10 @@ pub async fn run_curriculum(
                 if let Some(t) = cur.end_iteration() {
                     info!(from = t.from.as_str(), to = t.to.as_str(), alpha = t.alpha_after, cycle = t.cycle, iteration = v, reason = ?t.reason, "curriculum phase switch");
                 }
-                version = v + 1;
+                // Saturating: the iteration comes from the network (no overflow panic or wrap).
+                version = v.saturating_add(1);
                 serial_of.insert(version, cur.phase_serial());
-                serial_of.retain(|k, _| *k + 16 >= version);
+                serial_of.retain(|k, _| k.saturating_add(16) >= version);
                 if let Err(e) = cur.save(&path) {
                     warn!(error = %e, "curriculum state not persisted");
                 }

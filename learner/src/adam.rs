@@ -64,8 +64,10 @@ impl Adam {
                 v: vec![0.0; n],
                 step: 0,
             });
-            slot.step += 1;
-            let t = slot.step as i32;
+            // Saturating: a step count from a loaded file cannot wrap to t = 0 (bias
+            // correction 1 - beta^0 = 0 would divide by zero); beta^t is 0 long before.
+            slot.step = slot.step.saturating_add(1);
+            let t = i32::try_from(slot.step).unwrap_or(i32::MAX);
             let bc1 = 1.0 - BETA1.powi(t);
             let bc2_sqrt = (1.0 - BETA2.powi(t)).sqrt();
             let step_size = self.lr / bc1;
@@ -147,6 +149,17 @@ impl Adam {
             want.insert(format!("v.{name}"), shape.clone());
         }
         st::check_layout("optimiser state", &want, &arrays)?;
+        // Moments are finite and second moments non-negative, or the first step after a
+        // resume writes NaN into every weight.
+        if let Some((name, _)) = arrays.iter().find(|(name, a)| {
+            a.data
+                .iter()
+                .any(|x| !x.is_finite() || (name.starts_with("v.") && *x < 0.0))
+        }) {
+            return Err(LearnerError::Checkpoint(format!(
+                "optimiser state `{name}` holds non-finite (or, for v, negative) values"
+            )));
+        }
         let mut slots = BTreeMap::new();
         for (name, &step) in &steps {
             slots.insert(
@@ -186,5 +199,35 @@ mod tests {
         let p: Vec<f32> = var.as_tensor().to_vec1().unwrap();
         assert!((p[0] - want).abs() < 1e-6, "{} vs {want}", p[0]);
         assert!(adam.step(&params, &[vec![1.0]]).is_err());
+    }
+
+    #[test]
+    fn loaded_state_is_checked_and_step_counts_cannot_wrap() {
+        let var = Var::from_vec(vec![1.0f32, -2.0], 2, &Device::Cpu).unwrap();
+        let params = vec![("w".to_string(), var.clone())];
+        let shapes: BTreeMap<String, Vec<usize>> = [("w".to_string(), vec![2])].into();
+        let mut adam = Adam::new(0.1);
+        adam.step(&params, &[vec![1.0, 1.0]]).unwrap();
+        let (mut arrays, mut meta) = st::decode(&adam.state_bytes(&shapes).unwrap()).unwrap();
+        // A step count at u64::MAX (i32 truncation used to give t = 0: 1/0 in the bias
+        // correction) loads, and the next step stays finite.
+        meta.insert("steps".into(), format!("{{\"w\":{}}}", u64::MAX));
+        let mut b = Adam::new(0.1);
+        b.load_state(&st::encode(&arrays, meta.clone()).unwrap(), &shapes)
+            .unwrap();
+        b.step(&params, &[vec![1.0, 1.0]]).unwrap();
+        let p: Vec<f32> = var.as_tensor().to_vec1().unwrap();
+        assert!(p.iter().all(|x| x.is_finite()), "{p:?}");
+        // Non-finite moments and negative second moments are refused, naming the array.
+        for (name, bad) in [("m.w", f32::NAN), ("v.w", -1.0)] {
+            let keep = arrays[name].data[0];
+            arrays.get_mut(name).unwrap().data[0] = bad;
+            let e = b
+                .load_state(&st::encode(&arrays, meta.clone()).unwrap(), &shapes)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(name), "{e}");
+            arrays.get_mut(name).unwrap().data[0] = keep;
+        }
     }
 }

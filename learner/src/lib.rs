@@ -45,5 +45,5 @@ pub use error::{LearnerError, Result};
 pub use gae::{compute_gae, GaeInputs, GaeOutput};
 pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
 pub use normalizer::{NormalizerState, ObsNormalizer};
-pub use ppo::{adaptive_learning_rate, GradPath, Ppo, RolloutStorage, UpdateStats};
+pub use ppo::{adaptive_learning_rate, GradPath, Ppo, PpoUndo, RolloutStorage, UpdateStats};
 pub use student::{DistillConfig, PropHistory, Student, StudentDims};

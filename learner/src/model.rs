@@ -362,10 +362,25 @@ impl ActorCritic {
     /// Build a model from bytes of [`Self::to_safetensors_bytes`] (dims and config from the
     /// metadata), e.g. in an actor process.
     pub fn from_safetensors_bytes(bytes: &[u8]) -> Result<Self> {
-        let (_, meta) = st::decode(bytes)?;
+        let (arrays, meta) = st::decode(bytes)?;
         st::check_format(&meta, "metadata", FORMAT)?;
         let dims: ModelDims = serde_json::from_str(st::meta_field(&meta, "dims")?)?;
         let config: PolicyConfig = serde_json::from_str(st::meta_field(&meta, "policy")?)?;
+        // The metadata sizes the network that is built below; a crafted header (a weights
+        // message from the network, a damaged checkpoint) must not make it allocate more
+        // than the tensors that actually came with it.
+        let held: usize = arrays.values().map(|a| a.data.len()).sum();
+        match parameter_count(dims, &config) {
+            Some(n) if n == held => {}
+            n => {
+                return Err(LearnerError::Checkpoint(format!(
+                    "metadata `dims` {dims:?} and hidden sizes {:?} / {:?} imply {} parameters, the tensors hold {held}",
+                    config.actor_hidden,
+                    config.critic_hidden,
+                    n.map_or("more than usize::MAX".to_string(), |n| n.to_string())
+                )))
+            }
+        }
         let mut m = Self::new(
             dims.obs_dim,
             dims.num_joints,
@@ -377,6 +392,29 @@ impl ActorCritic {
         m.load_safetensors_bytes(bytes)?;
         Ok(m)
     }
+}
+
+/// Parameters of [`ActorCritic::new`]'s network for these sizes (weights, biases and
+/// log-stds), or `None` on overflow.
+fn parameter_count(dims: ModelDims, config: &PolicyConfig) -> Option<usize> {
+    fn mlp(input: usize, hidden: &[usize], output: usize) -> Option<usize> {
+        let mut n = 0usize;
+        let mut fan_in = input;
+        for &fan_out in hidden.iter().chain(std::iter::once(&output)) {
+            n = n.checked_add(fan_in.checked_mul(fan_out)?.checked_add(fan_out)?)?;
+            fan_in = fan_out;
+        }
+        Some(n)
+    }
+    let mut n = mlp(dims.obs_dim, &config.actor_hidden, dims.num_joints)?
+        .checked_add(dims.num_joints)?
+        .checked_add(mlp(dims.critic_obs_dim, &config.critic_hidden, 1)?)?;
+    if dims.wrench_dim > 0 {
+        n = n
+            .checked_add(mlp(dims.obs_dim, &config.actor_hidden, dims.wrench_dim)?)?
+            .checked_add(dims.wrench_dim)?;
+    }
+    Some(n)
 }
 
 impl ActorCritic {
@@ -585,5 +623,30 @@ mod tests {
             .to_string();
         assert!(e.contains("missing `pi_w.0.weight`"), "{e}");
         assert!(b.load_safetensors_bytes(b"garbage").is_err());
+    }
+
+    #[test]
+    fn metadata_cannot_size_a_network_its_tensors_do_not_hold() {
+        let a = small(7);
+        let arrays = st::arrays_of(a.named_vars(), "").unwrap();
+        let with = |dims: &str, policy: &str| {
+            let mut meta = HashMap::new();
+            meta.insert("format".to_string(), FORMAT.to_string());
+            meta.insert("dims".to_string(), dims.to_string());
+            meta.insert("policy".to_string(), policy.to_string());
+            ActorCritic::from_safetensors_bytes(&st::encode(&arrays, meta).unwrap())
+        };
+        let policy = serde_json::to_string(a.config()).unwrap();
+        let dims = serde_json::to_string(&a.dims()).unwrap();
+        assert!(with(&dims, &policy).is_ok(), "the honest header loads");
+        // A terabyte-sized first layer, and one whose size overflows usize: refused before
+        // anything is allocated (an allocation this size would abort the process).
+        let huge = r#"{"obs_dim":1000000000,"num_joints":3,"wrench_dim":7,"critic_obs_dim":5}"#;
+        let e = with(huge, &policy).unwrap_err().to_string();
+        assert!(e.contains("imply") && e.contains("parameters"), "{e}");
+        let wide = policy.replacen("[16,8]", &format!("[{},8]", usize::MAX / 2), 1);
+        assert_ne!(wide, policy, "the test edits actor_hidden: {policy}");
+        let e = with(&dims, &wide).unwrap_err().to_string();
+        assert!(e.contains("more than usize::MAX"), "{e}");
     }
 }

@@ -319,6 +319,13 @@ struct LossParts {
     ratio: Tensor,
 }
 
+/// What [`Ppo::undo`] restores.
+#[derive(Debug)]
+pub struct PpoUndo {
+    weights: Vec<u8>,
+    optimizer: Adam,
+}
+
 /// PPO learner: the actor-critic plus its optimiser.
 #[derive(Debug)]
 pub struct Ppo {
@@ -382,6 +389,22 @@ impl Ppo {
     pub fn load_optimizer_state(&mut self, bytes: &[u8]) -> Result<()> {
         let shapes = self.param_shapes();
         self.optimizer.load_state(bytes, &shapes)
+    }
+
+    /// The weights and optimiser state now, for [`Self::undo`].
+    pub fn undo_point(&self) -> Result<PpoUndo> {
+        Ok(PpoUndo {
+            weights: self.model.to_safetensors_bytes()?,
+            optimizer: self.optimizer.clone(),
+        })
+    }
+
+    /// Back to an [`Self::undo_point`]: an update that failed half-way (a non-finite
+    /// gradient in its third minibatch) must not leave the first two applied.
+    pub fn undo(&mut self, point: PpoUndo) -> Result<()> {
+        self.model.load_safetensors_bytes(&point.weights)?;
+        self.optimizer = point.optimizer;
+        Ok(())
     }
 
     /// Parameters that receive updates: everything, minus pi_w and its log-std when the
@@ -927,6 +950,26 @@ mod tests {
         );
         let free = run(None);
         assert!(free.iter().all(|&x| x > bound + 0.05), "{free:?}");
+    }
+
+    #[test]
+    fn undo_restores_weights_and_optimizer_exactly() {
+        let mut ppo = Ppo::new(small_model(7, 6, 4), PpoConfig::default()).unwrap();
+        let warm = rollout(ppo.model(), 4, 8, true, 30);
+        ppo.update(&warm, &mut ChaCha8Rng::seed_from_u64(0))
+            .unwrap();
+        let (w0, opt0) = (ppo.model().flat_weights().unwrap(), ppo.optimizer.clone());
+        let point = ppo.undo_point().unwrap();
+        let r = rollout(ppo.model(), 4, 8, true, 31);
+        ppo.update(&r, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let w1 = ppo.model().flat_weights().unwrap();
+        assert!(w1 != w0, "the update moved the weights");
+        ppo.undo(point).unwrap();
+        assert!(ppo.model().flat_weights().unwrap() == w0, "weights undone");
+        assert!(ppo.optimizer == opt0, "Adam moments and step counts undone");
+        // The same update again lands where the first one did.
+        ppo.update(&r, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        assert!(ppo.model().flat_weights().unwrap() == w1);
     }
 
     #[test]

@@ -176,10 +176,38 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
     LearnerError::InvalidInput(format!("{}: {e}", path.display()))
 }
 
+/// Consecutive failed updates after which the learner gives up (with a checkpoint of the
+/// model before them): one bad batch is skipped, a model that keeps failing is not trained on.
+const MAX_FAILED_UPDATES: u32 = 3;
+
 fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
+    write_durably(path, bytes).map_err(|e| io_err(path, e))
+}
+
+/// Writes `bytes` to a temporary file beside `path`, syncs it, renames it over `path` and
+/// syncs the directory: after a crash or a power loss `path` holds the old or the new
+/// bytes, never a torn file (`latest.json` must not name tensors that did not reach the
+/// disk). Used for checkpoints and students.
+pub fn write_durably(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| io_err(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    if let Err(e) = write() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    // Best effort: make the rename durable (not every platform can sync a directory).
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
 }
 
 /// Writes weights, optimiser state, `checkpoint_<iteration>.json` and `latest.json`
@@ -246,6 +274,14 @@ pub fn load_checkpoint(
     ppo.load_optimizer_state(&opt)?;
     ppo.set_learning_rate(meta.learning_rate)?;
     let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
+    if norm.dim() != meta.dims.obs_dim {
+        return Err(LearnerError::Checkpoint(format!(
+            "{}: `normalizer` has {} dims, `dims.obs_dim` is {}",
+            latest.display(),
+            norm.dim(),
+            meta.dims.obs_dim
+        )));
+    }
     Ok((ppo, norm, meta))
 }
 
@@ -397,6 +433,25 @@ pub async fn run_learner(
         .append(true)
         .open(&metrics_path)
         .map_err(|e| io_err(&metrics_path, e))?;
+    // A learner killed mid-line left a torn last line: end it, so that the lines appended
+    // now stay readable (`warl plot` skips the torn one).
+    {
+        use std::io::{Read, Seek, SeekFrom, Write};
+        let mut f = std::fs::File::open(&metrics_path).map_err(|e| io_err(&metrics_path, e))?;
+        let len = f.seek(SeekFrom::End(0)).map_err(|e| io_err(&metrics_path, e))?;
+        let mut last = [b'\n'];
+        if len > 0 {
+            f.seek(SeekFrom::End(-1))
+                .and_then(|_| f.read_exact(&mut last))
+                .map_err(|e| io_err(&metrics_path, e))?;
+        }
+        if last[0] != b'\n' {
+            warn!(path = %metrics_path.display(), "metrics.jsonl ended mid-line: line ended");
+            metrics_file
+                .write_all(b"\n")
+                .map_err(|e| io_err(&metrics_path, e))?;
+        }
+    }
     // TensorBoard mirror of metrics.jsonl; a failure to write it is logged, never fatal.
     let mut tensorboard = match crate::tensorboard::EventWriter::create(&cfg.run_dir) {
         Ok(w) => Some(w),
@@ -410,13 +465,16 @@ pub async fn run_learner(
     let mut report = LearnerReport::default();
     let started = Instant::now();
     let mut known_actors: Vec<String> = Vec::new();
+    // Consecutive iterations whose update failed and was undone, and the attempt number the
+    // version is published with next (actors act again on a higher attempt only).
+    let (mut failed_updates, mut next_attempt) = (0u32, 0u32);
 
     while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
         let version = iteration;
         let (mean, var) = (norm.state().mean.clone(), norm.state().var.clone());
         let mut update = PolicyUpdate {
             version,
-            attempt: 0,
+            attempt: next_attempt,
             weights: ppo.model().to_safetensors_bytes()?,
             obs_mean: mean.iter().map(|x| *x as f32).collect(),
             obs_var: var.iter().map(|x| *x as f32).collect(),
@@ -504,7 +562,12 @@ pub async fn run_learner(
         // Learn.
         let t1 = Instant::now();
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ version.wrapping_mul(0x9E37_79B9));
-        let (stats, env_steps) = tokio::task::block_in_place(|| -> crate::Result<_> {
+        // Batches pass the decoders' checks, yet an iteration's rollouts can still be
+        // unusable (too few samples for the minibatches, values so large that GAE or the
+        // gradient overflows): such an update is undone and the version collected again,
+        // instead of one actor's batch ending the run.
+        let (undo, norm_before) = (ppo.undo_point()?, norm.clone());
+        let learned = tokio::task::block_in_place(|| -> crate::Result<_> {
             let storage = storage_from_batches(&batches, ppo.model(), &norm)?;
             let n = storage.num_steps * storage.num_envs;
             let stats = ppo.update(&storage, &mut rng)?;
@@ -512,7 +575,29 @@ pub async fn run_learner(
                 norm.update(&b.obs, (b.num_steps * b.num_envs) as usize)?;
             }
             Ok((stats, n as u64))
-        })?;
+        });
+        let (stats, env_steps) = match learned {
+            Ok(x) => x,
+            Err(e) => {
+                ppo.undo(undo)?;
+                norm = norm_before;
+                failed_updates += 1;
+                dropped += batches.len() as u64;
+                let actors: Vec<&str> = batches.iter().map(|b| b.actor_id.as_str()).collect();
+                warn!(version, error = %e, ?actors, failed_updates, "update failed on this iteration's rollouts: undone, collecting the version again");
+                if failed_updates >= MAX_FAILED_UPDATES {
+                    // The model is the one before the failures: keep it, then stop.
+                    wall0 += started.elapsed().as_secs_f64();
+                    checkpoint(&cfg, &ppo, &norm, iteration, wall0)?;
+                    return Err(LearnerError::InvalidInput(format!(
+                        "{failed_updates} updates in a row failed (last: {e}); checkpoint {iteration} written"
+                    )));
+                }
+                next_attempt = update.attempt + 1;
+                continue;
+            }
+        };
+        (failed_updates, next_attempt) = (0, 0);
         let learn_time = t1.elapsed().as_secs_f64();
 
         // Metrics.
@@ -582,7 +667,10 @@ pub async fn run_learner(
         use std::io::Write;
         let line =
             serde_json::to_string(&m).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
-        writeln!(metrics_file, "{line}").map_err(|e| io_err(&metrics_path, e))?;
+        // One write of the whole line: a kill leaves no line without its newline.
+        metrics_file
+            .write_all(format!("{line}\n").as_bytes())
+            .map_err(|e| io_err(&metrics_path, e))?;
         if let Some(w) = tensorboard.as_mut() {
             if let Err(e) = w.write_iteration(&m) {
                 warn!(path = %w.path().display(), error = %e, "TensorBoard writes stopped");

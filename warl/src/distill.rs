@@ -355,9 +355,8 @@ fn teacher_task(a: &DistillArgs) -> Result<(String, String)> {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    warl_learner::service::write_durably(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// A student saved by `warl distill`, from its directory or its student.json.

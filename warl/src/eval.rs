@@ -149,6 +149,13 @@ pub fn load(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, Checkpo
     )
     .with_context(|| format!("loading {}", wpath.display()))?;
     let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
+    anyhow::ensure!(
+        norm.dim() == model.dims().obs_dim,
+        "{flag}: {}: `normalizer` has {} dims, the policy reads {}",
+        latest.display(),
+        norm.dim(),
+        model.dims().obs_dim
+    );
     Ok((model, norm, meta))
 }
 
@@ -160,7 +167,7 @@ fn saved_wrench(checkpoint: &Path) -> Result<Vec<[f32; 6]>> {
         .parent()
         .and_then(|d| d.parent())
         .unwrap_or(Path::new("."));
-    let path = run_dir.join("curriculum.json");
+    let path = warl_curriculum::service::state_path(run_dir);
     let cur = warl_curriculum::SwitchingCurriculum::load(&path)
         .with_context(|| format!("--replay: reading the saved wrench from {}", path.display()))?;
     let steps = cur.saved_wrench().steps.clone();

@@ -30,10 +30,17 @@ pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        out.push(
-            serde_json::from_str(line)
-                .with_context(|| format!("{}:{}: bad metrics line", p.display(), i + 1))?,
-        );
+        match serde_json::from_str(line) {
+            Ok(m) => out.push(m),
+            // A line cut short by a kill (the learner ends it on restart): skipped, said.
+            Err(e) if e.is_eof() => {
+                tracing::warn!(line = i + 1, path = %p.display(), "skipped a torn metrics line")
+            }
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("{}:{}: bad metrics line", p.display(), i + 1))
+            }
+        }
     }
     Ok(out)
 }
@@ -366,6 +373,28 @@ mod tests {
             success_rate,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn a_torn_metrics_line_is_skipped_a_bad_one_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let line = |i| serde_json::to_string(&it(i, 3, 0.5)).unwrap();
+        let torn = &line(1)[..40];
+        // What a kill mid-line and the learner's restart (which ends the line) leave.
+        std::fs::write(
+            dir.path().join("metrics.jsonl"),
+            format!("{}\n{torn}\n{}\n", line(0), line(1)),
+        )
+        .unwrap();
+        let m = read_metrics(dir.path()).unwrap();
+        assert_eq!(m.iter().map(|x| x.iteration).collect::<Vec<_>>(), [0, 1]);
+        std::fs::write(
+            dir.path().join("metrics.jsonl"),
+            format!("{}\n{{\"iteration\": \"x\"}}\n", line(0)),
+        )
+        .unwrap();
+        let e = format!("{:#}", read_metrics(dir.path()).unwrap_err());
+        assert!(e.contains("metrics.jsonl:2"), "{e}");
     }
 
     #[test]

@@ -239,6 +239,16 @@ pub async fn learner(a: LearnerArgs) -> Result<()> {
 
 pub async fn curriculum(a: CurriculumArgs) -> Result<()> {
     let plan = a.run.plan(None)?;
+    // A fresh curriculum saves over the run's state at its first stats message: alpha, the
+    // phase and W_saved would be lost while the learner continues from its checkpoint.
+    let state = warl_curriculum::service::state_path(&plan.run_dir);
+    if !a.resume && state.exists() {
+        anyhow::bail!(
+            "run `{}` has a saved curriculum ({}): pass --resume to continue it",
+            plan.run,
+            state.display()
+        );
+    }
     let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
     let c =

@@ -100,14 +100,19 @@ impl TrainConfig {
         if r.threads_per_actor == 0 {
             bail!("run.threads_per_actor: must be at least 1");
         }
-        if !(r.rollout_timeout_s > 0.0) {
-            bail!("run.rollout_timeout_s: must be positive");
-        }
-        if !(r.republish_after_s > 0.0 && r.republish_after_s.is_finite()) {
-            bail!("run.republish_after_s: must be positive and finite");
-        }
-        if !(r.curriculum_wait_s >= 0.0) {
-            bail!("run.curriculum_wait_s: must be >= 0");
+        // Seconds become `Duration`s, which hold neither inf nor ~1e19 s: bounded at a day.
+        for (field, v, zero_ok) in [
+            ("rollout_timeout_s", r.rollout_timeout_s, false),
+            ("republish_after_s", r.republish_after_s, false),
+            ("curriculum_wait_s", r.curriculum_wait_s, true),
+        ] {
+            let low_ok = if zero_ok { v >= 0.0 } else { v > 0.0 };
+            if !(low_ok && v <= MAX_WAIT_S) {
+                bail!(
+                    "run.{field}: must be {} and at most {MAX_WAIT_S} s (a day), got {v}",
+                    if zero_ok { ">= 0" } else { "> 0" }
+                );
+            }
         }
         if r.checkpoint_every == 0 {
             bail!("run.checkpoint_every: must be at least 1");
@@ -122,6 +127,9 @@ impl TrainConfig {
         Ok(())
     }
 }
+
+/// Upper bound of the `[run]` waits and timeouts, in seconds.
+const MAX_WAIT_S: f64 = 86_400.0;
 
 /// Zenoh connection flags shared by every role.
 #[derive(clap::Args, Clone, Debug)]
@@ -352,7 +360,7 @@ impl Plan {
             "# warl run `{}`: robot `{robot}`, task `{task}`\n",
             self.run
         );
-        let persisted = self.run_dir.join("curriculum.json");
+        let persisted = warl_curriculum::service::state_path(&self.run_dir);
         if resume && persisted.exists() {
             let c = warl_curriculum::SwitchingCurriculum::load(&persisted)
                 .with_context(|| format!("reading {}", persisted.display()))?;
@@ -364,13 +372,17 @@ impl Plan {
             ));
         }
         let t = format!("{header}{}", toml::to_string_pretty(&train)?);
-        let p = self.run_dir.join("config.toml");
-        std::fs::write(&p, t).with_context(|| format!("writing {}", p.display()))?;
         let meta = serde_json::json!({"robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims});
-        std::fs::write(
-            self.run_dir.join("run.json"),
-            serde_json::to_vec_pretty(&meta)?,
-        )?;
+        // Rewritten on every start, resumes included: a crash mid-write must not truncate
+        // the run's record (distill and eval read run.json).
+        for (name, bytes) in [
+            ("config.toml", t.into_bytes()),
+            ("run.json", serde_json::to_vec_pretty(&meta)?),
+        ] {
+            let p = self.run_dir.join(name);
+            warl_learner::service::write_durably(&p, &bytes)
+                .with_context(|| format!("writing {}", p.display()))?;
+        }
         Ok(())
     }
 }

@@ -91,6 +91,17 @@ fn train_config_errors_name_the_key() {
             "rollout_timeout_s",
         ),
         (
+            // TOML's inf, and a finite wait beyond what a Duration holds: errors, not panics.
+            "timeout-inf",
+            ("run.rollout_timeout_s", toml::Value::Float(f64::INFINITY)),
+            "rollout_timeout_s",
+        ),
+        (
+            "curriculum-wait-huge",
+            ("run.curriculum_wait_s", toml::Value::Float(1e20)),
+            "curriculum_wait_s",
+        ),
+        (
             "republish-zero",
             ("run.republish_after_s", toml::Value::Float(0.0)),
             "republish_after_s",
@@ -157,6 +168,20 @@ fn cli_errors_name_the_flag_or_value() {
         expect_error(&tmp, &base(&["--zenoh-mode", "bogus"]), "--zenoh-mode");
         expect_error(&tmp, &base(&["--connect", "not an endpoint"]), "connect");
     }
+    // A role started without --resume on a run that has saved state refuses, and the state
+    // stays as it was (a fresh curriculum would save over alpha, the phase and W_saved).
+    let run_dir = tmp.join("runs/default");
+    std::fs::create_dir_all(run_dir.join("checkpoints")).unwrap();
+    std::fs::write(run_dir.join("curriculum.json"), "{\"saved\": true}").unwrap();
+    std::fs::write(run_dir.join("checkpoints/latest.json"), "{}").unwrap();
+    for role in ["curriculum", "learner"] {
+        let a = args(&[role, "--runs-dir", &runs, "--connect", &connect]);
+        expect_error(&tmp, &a, "pass --resume");
+    }
+    let read = |f: &str| std::fs::read_to_string(run_dir.join(f)).unwrap();
+    assert_eq!(read("curriculum.json"), "{\"saved\": true}");
+    assert_eq!(read("checkpoints/latest.json"), "{}");
+    std::fs::remove_dir_all(&run_dir).unwrap();
     expect_error(
         &tmp,
         &args(&["actor", "--runs-dir", &runs, "--id", "a/b"]),

@@ -1,0 +1,157 @@
+//! A rollout batch that passes every decoder check can still be one the PPO update cannot
+//! use (here: one sample, fewer than the minibatches need). The learner must undo that
+//! update and collect the version again, not end the run on one actor's batch; only a
+//! model that keeps failing stops it, with a checkpoint of the model before the failures.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use warl_learner::service::{run_learner, LearnerServiceConfig};
+use warl_learner::{ActorCritic, ModelDims, PolicyConfig, PpoConfig};
+use warl_proto::{keys, Limits, PolicyUpdate, RolloutBatch};
+
+const RUN: &str = "bad-update";
+
+async fn next(s: &mut warl_bus::LatestSubscriber, what: &str) -> PolicyUpdate {
+    let sample = tokio::time::timeout(Duration::from_secs(20), s.recv())
+        .await
+        .unwrap_or_else(|_| panic!("{what} within 20 s"))
+        .expect("subscriber open");
+    PolicyUpdate::decode(&sample.payload().to_bytes(), &Limits::default()).unwrap()
+}
+
+fn weights(safetensors: &[u8]) -> Vec<(String, Vec<f32>)> {
+    ActorCritic::from_safetensors_bytes(safetensors)
+        .unwrap()
+        .flat_weights()
+        .unwrap()
+}
+
+/// A well-formed, finite batch of one step of one env.
+fn one_sample(dims: ModelDims, version: u64) -> RolloutBatch {
+    RolloutBatch {
+        actor_id: "ghost".into(),
+        policy_version: version,
+        num_steps: 1,
+        num_envs: 1,
+        obs_dim: dims.obs_dim as u32,
+        num_joints: dims.num_joints as u32,
+        wrench_dim: 0,
+        wrench_active: false,
+        obs: vec![0.1; dims.obs_dim],
+        joint_actions: vec![0.0; dims.num_joints],
+        wrench_actions: vec![],
+        log_probs: vec![-1.0],
+        values: vec![0.0],
+        rewards: vec![0.5],
+        dones: vec![0],
+        timeouts: vec![0],
+        bootstrap_values: vec![0.0],
+        last_values: vec![0.0],
+        reward_terms: vec![],
+        episodes: vec![],
+        non_finite_resets: 0,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_update_that_fails_is_undone_and_the_version_collected_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (router, bus) = warl_tests::loopback_router().await;
+    let ghost = warl_bus::open(&bus).await.unwrap();
+    let _alive = warl_bus::declare_alive(&ghost, RUN, warl_bus::ROLE_ACTOR, "ghost")
+        .await
+        .unwrap();
+    let rollouts = warl_bus::declare_publisher(
+        &ghost,
+        keys::rollouts(RUN, "ghost").unwrap(),
+        warl_bus::Qos::Bulk,
+    )
+    .await
+    .unwrap();
+    let mut policy = warl_bus::subscribe_with_latest(
+        &ghost,
+        keys::policy(RUN).unwrap(),
+        8,
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap();
+
+    let (_, dims) = warl_tests::go2_reach();
+    let run_dir = tmp.path().join(RUN);
+    let learner = tokio::spawn(run_learner(
+        warl_bus::open(&bus).await.unwrap(),
+        LearnerServiceConfig {
+            run: RUN.into(),
+            run_dir: run_dir.clone(),
+            dims,
+            policy: PolicyConfig {
+                actor_hidden: vec![32],
+                critic_hidden: vec![32],
+                init_noise_std: 1.0,
+                max_noise_std: None,
+            },
+            ppo: PpoConfig::default(),
+            seed: 1,
+            max_iterations: 5,
+            checkpoint_every: 100,
+            retention: Default::default(),
+            rollout_timeout: Duration::from_secs(2),
+            republish_after: Duration::from_secs(30),
+            max_policy_lag: 1,
+            resume: false,
+        },
+        Arc::new(AtomicBool::new(false)),
+        |_| {},
+    ));
+
+    // Answer every publication of version 0 with a batch the update cannot use. After each
+    // failure the same weights come back with a higher attempt (the update was undone).
+    let first = next(&mut policy, "version 0").await;
+    assert_eq!((first.version, first.attempt), (0, 0));
+    let mut last_attempt = 0;
+    for k in 0..3 {
+        warl_bus::publish(&rollouts, one_sample(dims, 0).encode())
+            .await
+            .unwrap();
+        if k == 2 {
+            break;
+        }
+        let again = next(&mut policy, "version 0 again").await;
+        assert_eq!(again.version, 0, "no iteration was counted");
+        assert!(again.attempt > last_attempt, "a higher attempt: {again:?}");
+        last_attempt = again.attempt;
+        assert!(
+            weights(&again.weights) == weights(&first.weights),
+            "the failed update was undone"
+        );
+        assert_eq!(again.obs_mean, first.obs_mean, "the normaliser too");
+    }
+
+    // The third failure in a row stops the learner, with a checkpoint of the model before
+    // the failures and no metrics line for an iteration that did not happen.
+    let r = tokio::time::timeout(Duration::from_secs(30), learner)
+        .await
+        .expect("the learner gives up")
+        .unwrap();
+    let e = r
+        .expect_err("three failed updates in a row are an error")
+        .to_string();
+    assert!(e.contains("3 updates in a row failed"), "{e}");
+    assert!(e.contains("too small"), "the cause is named: {e}");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run_dir.join("checkpoints/latest.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["iteration"].as_u64(), Some(0), "{meta}");
+    let saved = std::fs::read(run_dir.join("checkpoints/model_000000.safetensors")).unwrap();
+    assert!(
+        weights(&saved) == weights(&first.weights),
+        "the checkpoint holds the model before the failures"
+    );
+    let metrics = std::fs::read_to_string(run_dir.join("metrics.jsonl")).unwrap_or_default();
+    assert!(metrics.trim().is_empty(), "{metrics}");
+    let _ = ghost.close().await;
+    let _ = router.close().await;
+}
