@@ -50,7 +50,9 @@ impl ZetaTracker {
         }
         match cfg {
             ZetaConfig::PhaseMean => Some(self.successes as f64 / self.episodes as f64),
-            ZetaConfig::Ema { .. } if self.ema_w > 0.0 => Some(self.ema_m / self.ema_w),
+            // At most 1: rounding (or a loaded ema_m a hair above a tiny ema_w, which the
+            // state check allows) must not give a success rate above 1.
+            ZetaConfig::Ema { .. } if self.ema_w > 0.0 => Some((self.ema_m / self.ema_w).min(1.0)),
             ZetaConfig::Ema { .. } => None,
         }
     }
@@ -187,5 +189,20 @@ mod tests {
         // m = 0.625, w = 0.875 -> 5/7
         assert!((z.zeta(cfg).unwrap() - 5.0 / 7.0).abs() < 1e-12);
         z.validate().unwrap();
+    }
+
+    #[test]
+    fn zeta_is_at_most_one_for_a_state_the_check_lets_through() {
+        // ema_m may exceed ema_w by 1e-9 (rounding); with a tiny ema_w the ratio was 2.
+        let cfg = ZetaConfig::Ema { beta: 0.9 };
+        let z = ZetaTracker {
+            episodes: 1,
+            successes: 1,
+            ema_m: 2e-9,
+            ema_w: 1e-9,
+            ..Default::default()
+        };
+        z.validate().unwrap();
+        assert_eq!(z.zeta(cfg), Some(1.0));
     }
 }

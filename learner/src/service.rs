@@ -438,7 +438,9 @@ pub async fn run_learner(
     {
         use std::io::{Read, Seek, SeekFrom, Write};
         let mut f = std::fs::File::open(&metrics_path).map_err(|e| io_err(&metrics_path, e))?;
-        let len = f.seek(SeekFrom::End(0)).map_err(|e| io_err(&metrics_path, e))?;
+        let len = f
+            .seek(SeekFrom::End(0))
+            .map_err(|e| io_err(&metrics_path, e))?;
         let mut last = [b'\n'];
         if len > 0 {
             f.seek(SeekFrom::End(-1))
