@@ -8,18 +8,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use warl_learner::service::{run_learner, LearnerServiceConfig};
-use warl_learner::{ActorCritic, ModelDims, PolicyConfig, PpoConfig};
-use warl_proto::{keys, Limits, PolicyUpdate, RolloutBatch};
+use warl_learner::{ActorCritic, ModelDims};
+use warl_proto::{keys, RolloutBatch};
 
 const RUN: &str = "bad-update";
-
-async fn next(s: &mut warl_bus::LatestSubscriber, what: &str) -> PolicyUpdate {
-    let sample = tokio::time::timeout(Duration::from_secs(20), s.recv())
-        .await
-        .unwrap_or_else(|_| panic!("{what} within 20 s"))
-        .expect("subscriber open");
-    PolicyUpdate::decode(&sample.payload().to_bytes(), &Limits::default()).unwrap()
-}
 
 fn weights(safetensors: &[u8]) -> Vec<(String, Vec<f32>)> {
     ActorCritic::from_safetensors_bytes(safetensors)
@@ -84,24 +76,10 @@ async fn an_update_that_fails_is_undone_and_the_version_collected_again() {
     let learner = tokio::spawn(run_learner(
         warl_bus::open(&bus).await.unwrap(),
         LearnerServiceConfig {
-            run: RUN.into(),
-            run_dir: run_dir.clone(),
-            dims,
-            policy: PolicyConfig {
-                actor_hidden: vec![32],
-                critic_hidden: vec![32],
-                init_noise_std: 1.0,
-                max_noise_std: None,
-            },
-            ppo: PpoConfig::default(),
-            seed: 1,
             max_iterations: 5,
             checkpoint_every: 100,
-            retention: Default::default(),
-            rollout_timeout: Duration::from_secs(2),
             republish_after: Duration::from_secs(30),
-            max_policy_lag: 1,
-            resume: false,
+            ..warl_tests::small_learner(RUN, run_dir.clone(), dims)
         },
         Arc::new(AtomicBool::new(false)),
         |_| {},
@@ -109,7 +87,7 @@ async fn an_update_that_fails_is_undone_and_the_version_collected_again() {
 
     // Answer every publication of version 0 with a batch the update cannot use. After each
     // failure the same weights come back with a higher attempt (the update was undone).
-    let first = next(&mut policy, "version 0").await;
+    let first = warl_tests::next_policy(&mut policy, "version 0").await;
     assert_eq!((first.version, first.attempt), (0, 0));
     let mut last_attempt = 0;
     for k in 0..3 {
@@ -119,7 +97,7 @@ async fn an_update_that_fails_is_undone_and_the_version_collected_again() {
         if k == 2 {
             break;
         }
-        let again = next(&mut policy, "version 0 again").await;
+        let again = warl_tests::next_policy(&mut policy, "version 0 again").await;
         assert_eq!(again.version, 0, "no iteration was counted");
         assert!(again.attempt > last_attempt, "a higher attempt: {again:?}");
         last_attempt = again.attempt;

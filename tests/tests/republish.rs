@@ -7,19 +7,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use warl_actor::{run_actor, ActorConfig};
-use warl_learner::service::{run_learner, LearnerServiceConfig};
-use warl_learner::{PolicyConfig, PpoConfig};
-use warl_proto::{keys, Limits, PolicyUpdate};
+use warl_learner::service::run_learner;
+use warl_proto::keys;
 
 const RUN: &str = "republish";
-
-async fn next(s: &mut warl_bus::LatestSubscriber, what: &str) -> PolicyUpdate {
-    let sample = tokio::time::timeout(Duration::from_secs(20), s.recv())
-        .await
-        .unwrap_or_else(|_| panic!("{what} within 20 s"))
-        .expect("subscriber open");
-    PolicyUpdate::decode(&sample.payload().to_bytes(), &Limits::default()).unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn learner_republishes_a_version_that_got_no_batch() {
@@ -45,37 +36,18 @@ async fn learner_republishes_a_version_that_got_no_batch() {
     let stop = Arc::new(AtomicBool::new(false));
     let learner = tokio::spawn(run_learner(
         warl_bus::open(&bus).await.unwrap(),
-        LearnerServiceConfig {
-            run: RUN.into(),
-            run_dir: tmp.path().join(RUN),
-            dims,
-            policy: PolicyConfig {
-                actor_hidden: vec![32],
-                critic_hidden: vec![32],
-                init_noise_std: 1.0,
-                max_noise_std: None,
-            },
-            ppo: PpoConfig::default(),
-            seed: 1,
-            max_iterations: 1,
-            checkpoint_every: 1,
-            retention: Default::default(),
-            rollout_timeout: Duration::from_secs(2),
-            republish_after: Duration::from_secs(1),
-            max_policy_lag: 1,
-            resume: false,
-        },
+        warl_tests::small_learner(RUN, tmp.path().join(RUN), dims),
         stop.clone(),
         |_| {},
     ));
 
     // Version 0 goes out (attempt 0; the observer may miss it if its subscription is still
     // propagating), then again with a higher attempt and the same weights.
-    let first = next(&mut policy, "version 0").await;
+    let first = warl_tests::next_policy(&mut policy, "version 0").await;
     assert_eq!(first.version, 0);
     let mut again = first.clone();
     while again.attempt == 0 {
-        again = next(&mut policy, "a republication of version 0").await;
+        again = warl_tests::next_policy(&mut policy, "a republication of version 0").await;
     }
     assert_eq!(again.version, 0, "republished, not a new version");
     assert!(again.attempt >= 1);
