@@ -177,7 +177,9 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
 }
 
 /// Consecutive failed updates after which the learner gives up (with a checkpoint of the
-/// model before them): one bad batch is skipped, a model that keeps failing is not trained on.
+/// model before them): one unusable iteration is collected again, but an actor that keeps
+/// sending unusable batches (or a model that keeps diverging) stops the run, with the actors
+/// of each failed iteration named in the warnings.
 const MAX_FAILED_UPDATES: u32 = 3;
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
@@ -567,7 +569,8 @@ pub async fn run_learner(
         // Batches pass the decoders' checks, yet an iteration's rollouts can still be
         // unusable (too few samples for the minibatches, values so large that GAE or the
         // gradient overflows): such an update is undone and the version collected again,
-        // instead of one actor's batch ending the run.
+        // instead of one unusable batch ending the run (every actor collects again; the
+        // episodes of the failed collection still reach the curriculum).
         let (undo, norm_before) = (ppo.undo_point()?, norm.clone());
         let learned = tokio::task::block_in_place(|| -> crate::Result<_> {
             let storage = storage_from_batches(&batches, ppo.model(), &norm)?;
@@ -669,7 +672,8 @@ pub async fn run_learner(
         use std::io::Write;
         let line =
             serde_json::to_string(&m).map_err(|e| LearnerError::InvalidInput(e.to_string()))?;
-        // One write of the whole line: a kill leaves no line without its newline.
+        // One write_all of the whole line (usually one write(2)); a line a kill still tears is
+        // ended when the learner restarts (above) and skipped by `warl plot`.
         metrics_file
             .write_all(format!("{line}\n").as_bytes())
             .map_err(|e| io_err(&metrics_path, e))?;

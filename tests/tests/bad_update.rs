@@ -1,7 +1,9 @@
 //! A rollout batch that passes every decoder check can still be one the PPO update cannot
-//! use (here: one sample, fewer than the minibatches need). The learner must undo that
-//! update and collect the version again, not end the run on one actor's batch; only a
-//! model that keeps failing stops it, with a checkpoint of the model before the failures.
+//! use (here: one sample, fewer than the minibatches need). The learner must not end the run
+//! on it: it publishes the same version again with a higher attempt and the same weights,
+//! and only three failures in a row stop it, with a checkpoint of the model before them.
+//! (This batch fails before any optimiser step; that a failure half-way through the
+//! minibatches is undone exactly is `ppo::tests::undo_restores_weights_and_optimizer_exactly`.)
 
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;

@@ -145,10 +145,11 @@ pub fn load(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, Checkpo
     let dir = latest.parent().unwrap_or(Path::new("."));
     let wpath = dir.join(&meta.weights_file);
     let model = ActorCritic::from_safetensors_bytes(
-        &std::fs::read(&wpath).with_context(|| format!("reading {}", wpath.display()))?,
+        &std::fs::read(&wpath).with_context(|| format!("{flag}: reading {}", wpath.display()))?,
     )
-    .with_context(|| format!("loading {}", wpath.display()))?;
-    let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
+    .with_context(|| format!("{flag}: loading {}", wpath.display()))?;
+    let norm = ObsNormalizer::from_state(meta.normalizer.clone())
+        .with_context(|| format!("{flag}: {}: `normalizer`", latest.display()))?;
     anyhow::ensure!(
         norm.dim() == model.dims().obs_dim,
         "{flag}: {}: `normalizer` has {} dims, the policy reads {}",
