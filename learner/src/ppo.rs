@@ -322,7 +322,6 @@ struct LossParts {
 /// What [`Ppo::undo`] restores.
 #[derive(Debug)]
 pub struct PpoUndo {
-    weights: Vec<u8>,
     optimizer: Adam,
 }
 
@@ -391,18 +390,20 @@ impl Ppo {
         self.optimizer.load_state(bytes, &shapes)
     }
 
-    /// The weights and optimiser state now, for [`Self::undo`].
-    pub fn undo_point(&self) -> Result<PpoUndo> {
-        Ok(PpoUndo {
-            weights: self.model.to_safetensors_bytes()?,
+    /// The optimiser state now, for [`Self::undo`]; the weights of the same moment are the
+    /// caller's (the learner already holds them as the policy it published, so the hot loop
+    /// does not serialise the model twice).
+    pub fn undo_point(&self) -> PpoUndo {
+        PpoUndo {
             optimizer: self.optimizer.clone(),
-        })
+        }
     }
 
-    /// Back to an [`Self::undo_point`]: an update that failed half-way (a non-finite
-    /// gradient in its third minibatch) must not leave the first two applied.
-    pub fn undo(&mut self, point: PpoUndo) -> Result<()> {
-        self.model.load_safetensors_bytes(&point.weights)?;
+    /// Back to an [`Self::undo_point`] and the `weights` ([`ActorCritic::to_safetensors_bytes`])
+    /// taken with it: an update that failed half-way (a non-finite gradient in its third
+    /// minibatch) must not leave the first two applied.
+    pub fn undo(&mut self, point: PpoUndo, weights: &[u8]) -> Result<()> {
+        self.model.load_safetensors_bytes(weights)?;
         self.optimizer = point.optimizer;
         Ok(())
     }
@@ -959,12 +960,15 @@ mod tests {
         ppo.update(&warm, &mut ChaCha8Rng::seed_from_u64(0))
             .unwrap();
         let (w0, opt0) = (ppo.model().flat_weights().unwrap(), ppo.optimizer.clone());
-        let point = ppo.undo_point().unwrap();
+        let (point, weights) = (
+            ppo.undo_point(),
+            ppo.model().to_safetensors_bytes().unwrap(),
+        );
         let r = rollout(ppo.model(), 4, 8, true, 31);
         ppo.update(&r, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         let w1 = ppo.model().flat_weights().unwrap();
         assert!(w1 != w0, "the update moved the weights");
-        ppo.undo(point).unwrap();
+        ppo.undo(point, &weights).unwrap();
         assert!(ppo.model().flat_weights().unwrap() == w0, "weights undone");
         assert!(ppo.optimizer == opt0, "Adam moments and step counts undone");
         // The same update again lands where the first one did.

@@ -571,7 +571,7 @@ pub async fn run_learner(
         // gradient overflows): such an update is undone and the version collected again,
         // instead of one unusable batch ending the run (every actor collects again; the
         // episodes of the failed collection still reach the curriculum).
-        let (undo, norm_before) = (ppo.undo_point()?, norm.clone());
+        let (undo, norm_before) = (ppo.undo_point(), norm.clone());
         let learned = tokio::task::block_in_place(|| -> crate::Result<_> {
             let storage = storage_from_batches(&batches, ppo.model(), &norm)?;
             let n = storage.num_steps * storage.num_envs;
@@ -584,7 +584,7 @@ pub async fn run_learner(
         let (stats, env_steps) = match learned {
             Ok(x) => x,
             Err(e) => {
-                ppo.undo(undo)?;
+                ppo.undo(undo, &update.weights)?;
                 norm = norm_before;
                 failed_updates += 1;
                 dropped += batches.len() as u64;
