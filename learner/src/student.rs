@@ -49,6 +49,10 @@ pub struct DistillConfig {
     /// the student's falls linearly from 1 to 0 over this many iterations (0: the student
     /// acts from the start).
     pub beta_iterations: u64,
+    /// The student is told the episode's command (`warl_sim::task::COMMAND_DIM`: the goal
+    /// offset, 0 when staying in place), as a real robot is. Without it the stay-in-place
+    /// episodes and the goal ones start from the same o_prop history with opposite labels.
+    pub command: bool,
 }
 
 impl Default for DistillConfig {
@@ -64,6 +68,7 @@ impl Default for DistillConfig {
             minibatch: 4096,
             dataset_iterations: 4,
             beta_iterations: 20,
+            command: true,
         }
     }
 }
@@ -118,11 +123,15 @@ pub struct StudentDims {
     pub prop_dim: usize,
     pub history: usize,
     pub num_joints: usize,
+    /// Entries of the episode's command after the history (`warl_sim::task::COMMAND_DIM`,
+    /// or 0: a student that is not told its command; students saved before it existed).
+    #[serde(default)]
+    pub command_dim: usize,
 }
 
 impl StudentDims {
     pub fn input_dim(&self) -> usize {
-        self.prop_dim * self.history
+        self.prop_dim * self.history + self.command_dim
     }
 }
 
@@ -142,6 +151,7 @@ impl Student {
         let ok = |v: usize| (1..=MAX_WIDTH).contains(&v);
         let sane = ok(dims.prop_dim)
             && ok(dims.num_joints)
+            && dims.command_dim <= MAX_WIDTH
             && (1..=MAX_HISTORY).contains(&dims.history)
             && hidden.iter().all(|w| ok(*w));
         if !sane {
@@ -284,31 +294,38 @@ fn err(y: f32, t: f32, saturation: Option<f32>) -> f32 {
     }
 }
 
-/// The last `history` o_prop rows of each of `n` robots, as the student's input rows.
+/// The student's input rows of `n` robots: the last `history` o_prop rows, oldest first,
+/// then the episode's command (`command_dim` entries).
 #[derive(Debug, Clone)]
 pub struct PropHistory {
     n: usize,
     prop_dim: usize,
     history: usize,
+    command_dim: usize,
     rows: Vec<f32>,
 }
 
 impl PropHistory {
-    pub fn new(n: usize, prop_dim: usize, history: usize) -> Self {
+    pub fn new(n: usize, dims: StudentDims) -> Self {
         Self {
             n,
-            prop_dim,
-            history,
-            rows: vec![0.0; n * prop_dim * history],
+            prop_dim: dims.prop_dim,
+            history: dims.history,
+            command_dim: dims.command_dim,
+            rows: vec![0.0; n * dims.input_dim()],
         }
+    }
+
+    fn stride(&self) -> usize {
+        self.prop_dim * self.history + self.command_dim
     }
 
     /// Appends robot `i`'s newest o_prop (dropping its oldest); after a reset (`fresh`) every
     /// slot holds this one, as if the robot had stood in it for the whole history.
     pub fn push(&mut self, i: usize, prop: &[f32], fresh: bool) {
         debug_assert!(i < self.n && prop.len() == self.prop_dim);
-        let (d, h) = (self.prop_dim, self.history);
-        let row = &mut self.rows[i * d * h..(i + 1) * d * h];
+        let (d, h, w) = (self.prop_dim, self.history, self.stride());
+        let row = &mut self.rows[i * w..i * w + d * h];
         if fresh {
             for k in 0..h {
                 row[k * d..(k + 1) * d].copy_from_slice(prop);
@@ -330,7 +347,28 @@ impl PropHistory {
         }
     }
 
-    /// `n` rows of `prop_dim * history`, oldest step first.
+    /// Sets every robot's command from `commands` (`n x source_dim`, e.g.
+    /// `VecEnv::commands`); a student without a command ignores them, one whose command is
+    /// longer than the source's is refused.
+    pub fn set_commands(&mut self, commands: &[f32], source_dim: usize) -> Result<()> {
+        let c = self.command_dim;
+        if c == 0 {
+            return Ok(());
+        }
+        if source_dim != c {
+            return Err(LearnerError::InvalidInput(format!(
+                "student command: {c} entries, the environment gives {source_dim}"
+            )));
+        }
+        check_len("student commands", commands.len(), self.n * c)?;
+        let (off, w) = (self.prop_dim * self.history, self.stride());
+        for (i, cmd) in commands.chunks(c).enumerate() {
+            self.rows[i * w + off..(i + 1) * w].copy_from_slice(cmd);
+        }
+        Ok(())
+    }
+
+    /// `n` rows of `prop_dim * history + command_dim`.
     pub fn rows(&self) -> &[f32] {
         &self.rows
     }
@@ -346,12 +384,22 @@ mod tests {
             prop_dim: 3,
             history: 2,
             num_joints: 2,
+            command_dim: 0,
+        }
+    }
+
+    fn hist_dims(prop_dim: usize, history: usize, command_dim: usize) -> StudentDims {
+        StudentDims {
+            prop_dim,
+            history,
+            num_joints: 1,
+            command_dim,
         }
     }
 
     #[test]
     fn history_shifts_oldest_first_and_a_reset_fills_every_slot() {
-        let mut h = PropHistory::new(2, 2, 3);
+        let mut h = PropHistory::new(2, hist_dims(2, 3, 0));
         h.push(1, &[1.0, 2.0], true);
         assert_eq!(&h.rows()[6..], &[1.0, 2.0, 1.0, 2.0, 1.0, 2.0]);
         h.push(1, &[3.0, 4.0], false);
@@ -360,6 +408,23 @@ mod tests {
         h.push(1, &[7.0, 8.0], false);
         assert_eq!(&h.rows()[6..], &[3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
         assert_eq!(&h.rows()[..6], &[0.0; 6], "robot 0 untouched");
+        h.set_commands(&[9.0; 6], 3).unwrap();
+        assert_eq!(h.rows().len(), 12, "no command: commands ignored");
+    }
+
+    #[test]
+    fn the_command_follows_the_history_and_survives_its_shifts() {
+        let mut h = PropHistory::new(2, hist_dims(2, 2, 3));
+        assert_eq!(h.rows().len(), 2 * 7);
+        h.set_commands(&[1.0, 0.0, 0.5, 0.0, 0.0, 0.0], 3).unwrap();
+        h.push(0, &[7.0, 8.0], true);
+        h.push(0, &[5.0, 6.0], false);
+        h.push(1, &[3.0, 4.0], true);
+        assert_eq!(&h.rows()[..7], &[7.0, 8.0, 5.0, 6.0, 1.0, 0.0, 0.5]);
+        assert_eq!(&h.rows()[7..], &[3.0, 4.0, 3.0, 4.0, 0.0, 0.0, 0.0]);
+        let e = h.set_commands(&[0.0; 4], 2).unwrap_err().to_string();
+        assert!(e.contains("3 entries") && e.contains("gives 2"), "{e}");
+        assert!(h.set_commands(&[0.0; 5], 3).is_err(), "wrong length");
     }
 
     #[test]
@@ -494,6 +559,7 @@ mod tests {
             prop_dim: 31,
             history: usize::MAX,
             num_joints: 12,
+            command_dim: 0,
         };
         assert!(
             Student::new(huge, &[8], 1e-3, 0).is_err(),

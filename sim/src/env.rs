@@ -127,12 +127,18 @@ impl EnvSpec {
             TaskKind::Goal => (start, 0.0),
             _ => (start, if stay { 0.0 } else { std::f32::consts::TAU }),
         };
+        let rot = Rotation::from_rotation_z(crate::math::yaw(self.start_rot));
+        let command = match t.kind {
+            TaskKind::Goal => (rot.inverse() * (p - start)).to_array(),
+            _ => [angle / std::f32::consts::TAU, 0.0, 0.0],
+        };
         Target {
             p,
-            rot: Rotation::from_rotation_z(crate::math::yaw(self.start_rot)),
+            rot,
             stay,
             angle,
             z_star,
+            command,
         }
     }
 }
@@ -603,6 +609,11 @@ impl VecEnv {
     }
     pub fn observations(&self) -> &[f32] {
         &self.buf.obs
+    }
+    /// Every env's [`crate::task::Target::command`], `n x COMMAND_DIM`: the current
+    /// episode's (an env that just reset holds its new one).
+    pub fn commands(&self) -> Vec<f32> {
+        self.envs.iter().flat_map(|e| e.target.command).collect()
     }
     pub fn envs(&self) -> &[Env] {
         &self.envs

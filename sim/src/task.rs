@@ -76,7 +76,17 @@ pub struct Target {
     pub angle: f32,
     /// z*: standing height above the terrain at the start.
     pub z_star: f32,
+    /// What the robot is told to do, see [`COMMAND_DIM`].
+    pub command: [f32; COMMAND_DIM],
 }
+
+/// Size of [`Target::command`]: the episode's command as a real robot is given it, neither
+/// o_prop (it is not measured) nor o_priv (the operator knows it; the position error Δp is
+/// what a real robot cannot know). Goal tasks: p* - p_start in the start heading frame, m
+/// (0 when staying in place); dynamic tasks: [turns about the task axis (1, or 0 when
+/// staying), 0, 0]. The teacher reads it off Δp; the student (`warl distill`) needs it
+/// given, or the 10 % stay-in-place episodes look exactly like goal ones to it.
+pub const COMMAND_DIM: usize = 3;
 
 /// Dynamic-task axis in the body frame: Backflip rotates backwards about y (a positive
 /// angle is nose-up), BarrelRoll about +x.

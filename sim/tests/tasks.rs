@@ -45,6 +45,7 @@ fn goal_reward_terms_match_table_ii() {
         stay: false,
         angle: 0.0,
         z_star: 0.3,
+        command: [0.0; task::COMMAND_DIM],
     };
     let w_cur = w.w_cur(1000);
     assert!((w_cur - 0.01f32.powf(0.9999f32.powi(1000))).abs() < 1e-6);
@@ -99,6 +100,7 @@ fn dynamic_reward_terms_match_table_iii() {
         stay: false,
         angle: 2.0 * pi,
         z_star: 0.3,
+        command: [0.0; task::COMMAND_DIM],
     };
     let theta = 1.5 * pi;
     let mut out = [0.0; 7];
@@ -164,6 +166,7 @@ fn success_criteria() {
         stay: false,
         angle: 0.0,
         z_star: 0.3,
+        command: [0.0; task::COMMAND_DIM],
     };
     let ok = |p: Vector, r: Rotation| {
         task::success(TaskKind::Goal, &t, &state(p, r, &q, &q), &target, 0.0)
@@ -190,6 +193,7 @@ fn success_criteria() {
         stay: false,
         angle: std::f32::consts::TAU,
         z_star: 0.3,
+        command: [0.0; task::COMMAND_DIM],
     };
     let okd = |z: f32, theta: f32| {
         task::success(
@@ -223,6 +227,40 @@ fn observation_sizes_follow_sec_iv_c() {
     assert!((o[centre] + env.envs()[0].rw.torso().translation().z).abs() < 1e-4);
     // The hurdle at x = 1 is not within the 0.8 m scan of a robot at x = 0 ...
     assert!(o[37..37 + 187].iter().all(|h| *h < 0.0));
+}
+
+/// The command a real robot is given (the student's input): the goal offset in the start
+/// heading frame, 0 when staying; the number of turns for a dynamic task.
+#[test]
+fn commands_say_where_to_go_and_are_zero_when_staying() {
+    let c = EnvConfig::load("go2", "ledge-jump").unwrap();
+    let env = warl_sim::VecEnv::new(c, 64, 1, 3, false).unwrap();
+    let cmd = env.commands();
+    assert_eq!(cmd.len(), 64 * task::COMMAND_DIM);
+    let (mut goals, mut stays) = (0, 0);
+    for (e, c) in env.envs().iter().zip(cmd.chunks(task::COMMAND_DIM)) {
+        if e.target().stay {
+            stays += 1;
+            assert!(c.iter().all(|v| v.abs() < 1e-5), "stay: {c:?}");
+        } else {
+            goals += 1;
+            // LedgeJump: the goal is 2 m ahead, on the 0.5 m ledge (in the start heading
+            // frame, which the settled robot holds to within a milliradian).
+            assert!((c[0] - 2.0).abs() < 1e-3 && c[1].abs() < 1e-2, "{c:?}");
+            assert!((c[2] - 0.5).abs() < 1e-3, "ledge height: {c:?}");
+        }
+    }
+    assert!(goals > 0 && stays > 0, "goals {goals}, stays {stays}");
+    let c = EnvConfig::load("go2", "backflip").unwrap();
+    let env = warl_sim::VecEnv::new(c, 32, 1, 3, false).unwrap();
+    for (e, c) in env
+        .envs()
+        .iter()
+        .zip(env.commands().chunks(task::COMMAND_DIM))
+    {
+        let turns = if e.target().stay { 0.0 } else { 1.0 };
+        assert_eq!(c, [turns, 0.0, 0.0]);
+    }
 }
 
 #[test]

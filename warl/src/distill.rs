@@ -8,7 +8,8 @@
 //! otherwise; every visited state is labelled with the teacher's action, kept for the last
 //! `dataset_iterations` iterations, and regressed on with Adam (squared error, zero where
 //! student and teacher both lie beyond eq. (2)'s saturation on the same side). No wrench
-//! is applied: the teacher is the final, joint-only policy.
+//! is applied: the teacher is the final, joint-only policy. The student is also told the
+//! episode's command (`[distill] command`, `warl_sim::task::COMMAND_DIM`), as a real robot is.
 
 use std::collections::VecDeque;
 use std::io::Write;
@@ -24,6 +25,7 @@ use tracing::info;
 use warl_learner::{
     DistillConfig, NormalizerState, ObsNormalizer, PropHistory, Student, StudentDims,
 };
+use warl_sim::task::COMMAND_DIM;
 use warl_sim::{EnvConfig, VecEnv, WrenchSource};
 
 use crate::train::TrainConfig;
@@ -156,6 +158,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         prop_dim,
         history: cfg.history,
         num_joints: nj,
+        command_dim: if cfg.command { COMMAND_DIM } else { 0 },
     };
     let mut student = Student::new(dims, &cfg.hidden, cfg.learning_rate, a.seed)?;
     // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
@@ -176,7 +179,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
 
     let din = dims.input_dim();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed ^ 0x5EED);
-    let mut hist = PropHistory::new(n, prop_dim, cfg.history);
+    let mut hist = PropHistory::new(n, dims);
     let mut obs = vec![0.0f32; n * od];
     let normalize = |src: &[f32], obs: &mut [f32]| -> Result<()> {
         obs.copy_from_slice(src);
@@ -185,6 +188,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
     };
     normalize(env.observations(), &mut obs)?;
     hist.push_rows(&obs, od, |_| true);
+    hist.set_commands(&env.commands(), COMMAND_DIM)?;
     let mut dataset: VecDeque<(Vec<f32>, Vec<f32>)> = VecDeque::new();
     let mut actions = vec![0.0f32; n * nj];
     let bar = if a.no_progress {
@@ -223,6 +227,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             successes += out.episodes.iter().filter(|e| e.success).count();
             normalize(&out.obs, &mut obs)?;
             hist.push_rows(&obs, od, |i| out.terminated[i] || out.truncated[i]);
+            hist.set_commands(&env.commands(), COMMAND_DIM)?;
         }
         let collect_time_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();

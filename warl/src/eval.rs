@@ -8,6 +8,7 @@ use clap::Args;
 use serde::Serialize;
 use warl_learner::service::CheckpointMeta;
 use warl_learner::{ActorCritic, ObsNormalizer};
+use warl_sim::task::COMMAND_DIM;
 use warl_sim::{EnvConfig, EpisodeReport, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
 
 #[derive(Args)]
@@ -290,7 +291,7 @@ fn student_episodes(
     env.set_wrench_source(WrenchSource::None);
     env.set_iteration(meta.teacher_iteration);
     let (n, od) = (a.envs, env.obs_dim());
-    let mut hist = warl_learner::PropHistory::new(n, prop_dim, d.history);
+    let mut hist = warl_learner::PropHistory::new(n, d);
     // The student's normaliser covers o_prop only: cut each row, then normalise.
     let mut props = vec![0.0f32; n * prop_dim];
     let mut cut = |obs: &[f32]| {
@@ -302,6 +303,7 @@ fn student_episodes(
         anyhow::Ok(props.clone())
     };
     hist.push_rows(&cut(env.observations())?, prop_dim, |_| true);
+    hist.set_commands(&env.commands(), COMMAND_DIM)?;
     let mut reports = Vec::new();
     while reports.len() < a.episodes {
         let actions = student.act(hist.rows(), n)?;
@@ -310,6 +312,7 @@ fn student_episodes(
         hist.push_rows(&cut(&out.obs)?, prop_dim, |i| {
             out.terminated[i] || out.truncated[i]
         });
+        hist.set_commands(&env.commands(), COMMAND_DIM)?;
     }
     Ok((reports, meta.teacher_iteration, Some(meta.iterations)))
 }

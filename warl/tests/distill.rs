@@ -96,6 +96,8 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     // reach on the Go2: o_prop = omega, g, e_dof, qdot, phi = 3 + 3 + 12 + 12 + 1.
     assert_eq!(meta["dims"]["prop_dim"].as_u64(), Some(31), "{meta}");
     assert_eq!(meta["dims"]["history"].as_u64(), Some(3), "{meta}");
+    // ... and the command (goal offset), as a real robot is given it.
+    assert_eq!(meta["dims"]["command_dim"].as_u64(), Some(3), "{meta}");
     assert_eq!(meta["normalizer"]["mean"].as_array().unwrap().len(), 31);
     assert_eq!(meta["iterations"].as_u64(), Some(6));
     assert_eq!(
