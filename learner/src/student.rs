@@ -58,16 +58,16 @@ pub struct DistillConfig {
 impl Default for DistillConfig {
     fn default() -> Self {
         Self {
-            history: 5,
+            history: 25,
             hidden: vec![512, 256, 128],
-            learning_rate: 1e-3,
-            iterations: 200,
+            learning_rate: 5e-4,
+            iterations: 300,
             steps_per_iteration: 48,
             envs: 256,
-            epochs: 2,
+            epochs: 1,
             minibatch: 4096,
-            dataset_iterations: 4,
-            beta_iterations: 20,
+            dataset_iterations: 16,
+            beta_iterations: 60,
             command: true,
         }
     }
@@ -568,8 +568,8 @@ mod tests {
         let c = DistillConfig::default();
         c.validate().unwrap();
         assert_eq!(c.beta(0), 1.0);
-        assert_eq!(c.beta(10), 0.5);
-        assert_eq!(c.beta(20), 0.0);
+        assert_eq!(c.beta(30), 0.5);
+        assert_eq!(c.beta(60), 0.0);
         assert_eq!(c.beta(1000), 0.0);
     }
 }
