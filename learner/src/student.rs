@@ -1,12 +1,13 @@
 //! The student of the teacher-student step (paper Sec. III-E and V-D, after Miki et al. 2022):
 //! pi_s(a | o_prop), a joint policy that sees only what a real robot measures (body rates,
-//! projected gravity, joint errors and rates, phi) over the last `history` policy steps, and
-//! is trained by supervised regression (DAgger) onto the mean joint action of the WARL
-//! teacher pi_j(a | o_prop, o_priv).
+//! projected gravity, joint errors and rates, phi) over the last `history` policy steps, plus
+//! the command it is given (`command_dim` entries), and is trained by supervised regression
+//! (DAgger) onto the mean joint action of the WARL teacher pi_j(a | o_prop, o_priv).
 //!
 //! The input rows are the teacher's normalised observation cut to its o_prop part (the
-//! first `prop_dim` entries, `warl_sim::task::obs_dims`), oldest step first: the student
-//! keeps the teacher's normaliser for those dims, so no statistics have to be re-learnt.
+//! first `prop_dim` entries, `warl_sim::task::obs_dims`), oldest step first, then the
+//! command: the student keeps the teacher's normaliser for those dims, so no statistics have
+//! to be re-learnt.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -135,7 +136,7 @@ impl StudentDims {
     }
 }
 
-/// pi_s: an ELU MLP from `history` stacked o_prop rows to the joint action mean.
+/// pi_s: an ELU MLP from `history` stacked o_prop rows and the command to the joint action mean.
 #[derive(Debug)]
 pub struct Student {
     dims: StudentDims,
@@ -156,7 +157,7 @@ impl Student {
             && hidden.iter().all(|w| ok(*w));
         if !sane {
             return Err(LearnerError::InvalidInput(format!(
-                "student dims {dims:?} / hidden {hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY})"
+                "student dims {dims:?} / hidden {hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY}, command_dim 0..={MAX_WIDTH})"
             )));
         }
         let device = Device::Cpu;
@@ -348,8 +349,8 @@ impl PropHistory {
     }
 
     /// Sets every robot's command from `commands` (`n x source_dim`, e.g.
-    /// `VecEnv::commands`); a student without a command ignores them, one whose command is
-    /// longer than the source's is refused.
+    /// `VecEnv::commands`); a student without a command ignores them, one whose command has
+    /// another size than the source's is refused.
     pub fn set_commands(&mut self, commands: &[f32], source_dim: usize) -> Result<()> {
         let c = self.command_dim;
         if c == 0 {
@@ -408,8 +409,17 @@ mod tests {
         h.push(1, &[7.0, 8.0], false);
         assert_eq!(&h.rows()[6..], &[3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
         assert_eq!(&h.rows()[..6], &[0.0; 6], "robot 0 untouched");
+        let before = h.rows().to_vec();
         h.set_commands(&[9.0; 6], 3).unwrap();
-        assert_eq!(h.rows().len(), 12, "no command: commands ignored");
+        assert_eq!(h.rows(), before, "no command: commands ignored");
+    }
+
+    #[test]
+    fn students_saved_before_the_command_existed_have_none() {
+        let d: StudentDims =
+            serde_json::from_str(r#"{"prop_dim":31,"history":5,"num_joints":12}"#).unwrap();
+        assert_eq!(d.command_dim, 0);
+        assert_eq!(d.input_dim(), 155);
     }
 
     #[test]

@@ -251,6 +251,17 @@ fn commands_say_where_to_go_and_are_zero_when_staying() {
         }
     }
     assert!(goals > 0 && stays > 0, "goals {goals}, stays {stays}");
+    // A reset draws a new episode, and its command with it.
+    let mut env = env;
+    let spec = env.spec.clone();
+    for e in env.envs_mut() {
+        e.reset(&spec);
+    }
+    let again = env.commands();
+    assert_ne!(again, cmd, "64 new draws with the same stays");
+    for (e, c) in env.envs().iter().zip(again.chunks(task::COMMAND_DIM)) {
+        assert_eq!(e.target().stay, c[0].abs() < 1e-5, "{c:?}");
+    }
     let c = EnvConfig::load("go2", "backflip").unwrap();
     let env = warl_sim::VecEnv::new(c, 32, 1, 3, false).unwrap();
     for (e, c) in env
