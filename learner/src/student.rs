@@ -300,9 +300,7 @@ fn err(y: f32, t: f32, saturation: Option<f32>) -> f32 {
 #[derive(Debug, Clone)]
 pub struct PropHistory {
     n: usize,
-    prop_dim: usize,
-    history: usize,
-    command_dim: usize,
+    dims: StudentDims,
     rows: Vec<f32>,
 }
 
@@ -310,22 +308,16 @@ impl PropHistory {
     pub fn new(n: usize, dims: StudentDims) -> Self {
         Self {
             n,
-            prop_dim: dims.prop_dim,
-            history: dims.history,
-            command_dim: dims.command_dim,
+            dims,
             rows: vec![0.0; n * dims.input_dim()],
         }
-    }
-
-    fn stride(&self) -> usize {
-        self.prop_dim * self.history + self.command_dim
     }
 
     /// Appends robot `i`'s newest o_prop (dropping its oldest); after a reset (`fresh`) every
     /// slot holds this one, as if the robot had stood in it for the whole history.
     pub fn push(&mut self, i: usize, prop: &[f32], fresh: bool) {
-        debug_assert!(i < self.n && prop.len() == self.prop_dim);
-        let (d, h, w) = (self.prop_dim, self.history, self.stride());
+        let (d, h, w) = (self.dims.prop_dim, self.dims.history, self.dims.input_dim());
+        debug_assert!(i < self.n && prop.len() == d);
         let row = &mut self.rows[i * w..i * w + d * h];
         if fresh {
             for k in 0..h {
@@ -341,9 +333,10 @@ impl PropHistory {
     /// (`stride` per robot, e.g. a whole normalised observation); a robot whose episode
     /// ended (`ended(i)`, or every robot at the start) restarts its history.
     pub fn push_rows(&mut self, rows: &[f32], stride: usize, ended: impl Fn(usize) -> bool) {
-        debug_assert!(stride >= self.prop_dim && rows.len() == self.n * stride);
+        let d = self.dims.prop_dim;
+        debug_assert!(stride >= d && rows.len() == self.n * stride);
         for i in 0..self.n {
-            let row = &rows[i * stride..i * stride + self.prop_dim];
+            let row = &rows[i * stride..i * stride + d];
             self.push(i, row, ended(i));
         }
     }
@@ -352,7 +345,7 @@ impl PropHistory {
     /// `VecEnv::commands`); a student without a command ignores them, one whose command has
     /// another size than the source's is refused.
     pub fn set_commands(&mut self, commands: &[f32], source_dim: usize) -> Result<()> {
-        let c = self.command_dim;
+        let c = self.dims.command_dim;
         if c == 0 {
             return Ok(());
         }
@@ -362,7 +355,7 @@ impl PropHistory {
             )));
         }
         check_len("student commands", commands.len(), self.n * c)?;
-        let (off, w) = (self.prop_dim * self.history, self.stride());
+        let (w, off) = (self.dims.input_dim(), self.dims.input_dim() - c);
         for (i, cmd) in commands.chunks(c).enumerate() {
             self.rows[i * w + off..(i + 1) * w].copy_from_slice(cmd);
         }
