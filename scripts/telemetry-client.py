@@ -25,7 +25,7 @@ import time
 
 import zenoh
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 PHASES = {"joint_wrench", "adaptation", "done"}
 
 

@@ -14,7 +14,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -23,8 +23,8 @@ use warl_bus::zenoh::Session;
 use warl_bus::{Qos, ROLE_ACTOR};
 use warl_learner::{ActorCritic, NormalizerState, ObsNormalizer};
 use warl_proto::{
-    keys, CurriculumState, EpisodeBatch, EpisodeReport, Limits, Phase, PolicyUpdate, RolloutBatch,
-    SavedWrench, WrenchSequence,
+    keys, CollectTimes, CurriculumState, EpisodeBatch, EpisodeReport, Limits, Phase, PolicyUpdate,
+    RolloutBatch, SavedWrench, WrenchSequence,
 };
 use warl_sim::{EnvConfig, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
 
@@ -155,6 +155,8 @@ pub async fn run_actor(
     let mut saved_version = 0u64;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xA5A5_5A5A);
     let mut learner_was_gone = false;
+    // When the previous batch went out, and how long encoding and publishing it took.
+    let (mut published_at, mut publish_prev_s) = (Instant::now(), 0.0f32);
 
     while !shutdown.load(Ordering::Relaxed) {
         if cfg.max_iterations.is_some_and(|m| report.iterations >= m) {
@@ -168,6 +170,7 @@ pub async fn run_actor(
             s = policy_sub.recv() => match s { Some(s) => s, None => break },
             _ = tokio::time::sleep(Duration::from_millis(50)) => continue,
         };
+        let (received_at, policy_wait_s) = (Instant::now(), published_at.elapsed().as_secs_f32());
         let bytes = update.payload().to_bytes();
         let up = match PolicyUpdate::decode(&bytes, &limits) {
             Ok(u) => u,
@@ -195,8 +198,10 @@ pub async fn run_actor(
                 continue;
             }
         };
+        let policy_load_s = received_at.elapsed().as_secs_f32();
         // 2. The curriculum state for this version (published right after the learner's
         //    stats for the previous one); act on the latest known one after a grace period.
+        let waiting_since = Instant::now();
         let deadline = tokio::time::Instant::now() + cfg.curriculum_wait;
         loop {
             while let Some(s) = state_sub.try_recv() {
@@ -231,31 +236,42 @@ pub async fn run_actor(
                 }
             }
         }
+        let curriculum_wait_s = waiting_since.elapsed().as_secs_f32();
         let source = wrench_source(state.as_ref(), &saved, cfg.wrench_actions);
         env.set_wrench_source(source);
         env.set_iteration(version);
 
         // 3. Collect.
-        // Simulation and inference are CPU-bound: keep them off the async workers.
-        let (batch, episodes) = tokio::task::block_in_place(|| {
-            collect(
-                &mut env,
-                &m,
-                &n,
-                cfg.steps_per_iteration,
-                &mut rng,
-                version,
-                &cfg.id,
-                &task_name,
-            )
+        // Simulation and inference are CPU-bound: keep them off the async workers, and keep
+        // the policy's matrix products on this thread (actors sharing rayon's global pool
+        // wait on each other).
+        let (mut batch, episodes) = tokio::task::block_in_place(|| {
+            warl_learner::single_threaded(|| {
+                collect(
+                    &mut env,
+                    &m,
+                    &n,
+                    cfg.steps_per_iteration,
+                    &mut rng,
+                    version,
+                    &cfg.id,
+                    &task_name,
+                )
+            })
         })?;
         last_version = Some((version, up.attempt));
+        batch.times.policy_wait_s = policy_wait_s;
+        batch.times.policy_load_s = policy_load_s;
+        batch.times.curriculum_wait_s = curriculum_wait_s;
+        batch.times.publish_prev_s = publish_prev_s;
 
         // 4. Publish.
+        let publish_start = Instant::now();
         report.env_steps += (batch.num_steps * batch.num_envs) as u64;
         report.episodes += episodes.episodes.len() as u64;
         warl_bus::publish(&rollout_pub, batch.encode()).await?;
         warl_bus::publish(&episode_pub, episodes.encode()).await?;
+        (published_at, publish_prev_s) = (Instant::now(), publish_start.elapsed().as_secs_f32());
         report.iterations += 1;
     }
     info!(actor = %cfg.id, iterations = report.iterations, "actor stopping");
@@ -358,6 +374,8 @@ pub fn collect(
         obs: Vec::with_capacity(tn * od),
         joint_actions: Vec::with_capacity(tn * nj),
         wrench_actions: Vec::with_capacity(if sample_wrench { tn * wrench_dim } else { 0 }),
+        joint_mean: Vec::with_capacity(tn * nj),
+        wrench_mean: Vec::with_capacity(if sample_wrench { tn * wrench_dim } else { 0 }),
         log_probs: Vec::with_capacity(tn),
         values: Vec::with_capacity(tn),
         rewards: Vec::with_capacity(tn),
@@ -368,6 +386,7 @@ pub fn collect(
         reward_terms: Vec::new(),
         episodes: Vec::new(),
         non_finite_resets: 0,
+        times: Default::default(),
     };
     let names = env.term_names();
     let mut term_sums = vec![0.0f64; names.len()];
@@ -379,12 +398,17 @@ pub fn collect(
     };
     let mut actions = vec![0.0f32; n * ad];
     let mut normed = vec![0.0f32; n * od];
+    let started = Instant::now();
+    env.take_times();
+    let (mut forward, mut stepping) = (Duration::ZERO, Duration::ZERO);
     for _ in 0..steps {
         let raw = env.observations();
         b.obs.extend_from_slice(raw);
+        let t_forward = Instant::now();
         normed.copy_from_slice(raw);
         norm.normalize(&mut normed)?;
         let act = model.act(&normed, n, rng, sample_wrench)?;
+        forward += t_forward.elapsed();
         for i in 0..n {
             let row = &mut actions[i * ad..(i + 1) * ad];
             row[..nj].copy_from_slice(&act.joint_actions[i * nj..(i + 1) * nj]);
@@ -395,12 +419,16 @@ pub fn collect(
             }
         }
         b.joint_actions.extend_from_slice(&act.joint_actions);
-        if let Some(w) = &act.wrench_actions {
+        b.joint_mean.extend_from_slice(&act.joint_mean);
+        if let (Some(w), Some(m)) = (&act.wrench_actions, &act.wrench_mean) {
             b.wrench_actions.extend_from_slice(w);
+            b.wrench_mean.extend_from_slice(m);
         }
         b.log_probs.extend_from_slice(&act.log_probs);
         b.values.extend_from_slice(&act.values);
+        let t_step = Instant::now();
         let out = env.step(&actions)?;
+        stepping += t_step.elapsed();
         b.rewards.extend_from_slice(&out.rewards);
         b.dones.extend(out.terminated.iter().map(|d| *d as u8));
         b.timeouts.extend(out.truncated.iter().map(|d| *d as u8));
@@ -418,12 +446,14 @@ pub fn collect(
         let mut boot = vec![0.0f32; n];
         let idx: Vec<usize> = (0..n).filter(|i| out.truncated[*i]).collect();
         if !idx.is_empty() {
+            let t_values = Instant::now();
             let mut fo = Vec::with_capacity(idx.len() * od);
             for &i in &idx {
                 fo.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
             }
             norm.normalize(&mut fo)?;
             let v = model.values(&fo, idx.len())?;
+            forward += t_values.elapsed();
             for (k, &i) in idx.iter().enumerate() {
                 boot[i] = v[k];
             }
@@ -450,9 +480,20 @@ pub fn collect(
             eb.episodes.push(rep);
         }
     }
+    let t_values = Instant::now();
     normed.copy_from_slice(env.observations());
     norm.normalize(&mut normed)?;
     b.last_values = model.values(&normed, n)?;
+    forward += t_values.elapsed();
+    let (physics_s, task_s) = env.take_times();
+    b.times = CollectTimes {
+        env_step_s: stepping.as_secs_f32(),
+        physics_s: physics_s as f32,
+        task_s: task_s as f32,
+        policy_forward_s: forward.as_secs_f32(),
+        collect_s: started.elapsed().as_secs_f32(),
+        ..CollectTimes::default()
+    };
     b.reward_terms = names
         .iter()
         .zip(term_sums)

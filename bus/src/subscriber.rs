@@ -25,6 +25,8 @@ pub struct Received<T> {
     pub key: String,
     /// Encoded size in bytes.
     pub bytes: usize,
+    /// Seconds spent copying the payload out and decoding it.
+    pub decode_s: f64,
     pub msg: T,
 }
 
@@ -95,11 +97,13 @@ impl<T: Decode> TypedSubscriber<T> {
     /// Decodes one sample, counting and logging a failure.
     fn accept(&self, sample: &Sample) -> Option<Received<T>> {
         let key = sample.key_expr().as_str();
+        let started = std::time::Instant::now();
         let payload = sample.payload().to_bytes();
         match T::decode(&payload, &self.limits) {
             Ok(msg) => Some(Received {
                 key: key.to_string(),
                 bytes: payload.len(),
+                decode_s: started.elapsed().as_secs_f64(),
                 msg,
             }),
             Err(error) => {

@@ -45,6 +45,8 @@ fn rollout(t: u32, n: u32, obs: u32) -> RolloutBatch {
         obs: ramp(tn * obs as usize),
         joint_actions: ramp(tn * 12),
         wrench_actions: ramp(tn * WRENCH_DIM as usize),
+        joint_mean: ramp(tn * 12),
+        wrench_mean: ramp(tn * WRENCH_DIM as usize),
         log_probs: ramp(tn),
         values: ramp(tn),
         rewards: ramp(tn),
@@ -55,6 +57,7 @@ fn rollout(t: u32, n: u32, obs: u32) -> RolloutBatch {
         reward_terms: vec![("track".into(), 1.0)],
         episodes: vec![],
         non_finite_resets: 0,
+        times: Default::default(),
     }
 }
 

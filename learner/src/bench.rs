@@ -2,9 +2,12 @@
 //! (which times forward + loss + backward + grad clip + Adam of rsl_rl's actor-critic on
 //! random data, median over repeats after one warm-up, then 5 no-grad actor forwards).
 //!
-//! Threads: candle's CPU matmul (the `gemm` crate) reads `RAYON_NUM_THREADS` on every call
-//! (default: physical cores; 1 means no rayon at all). With 1 thread on an AVX-512 CPU the
-//! crate's own kernel (`sgemm`) is used instead. The element-wise kernels are single-threaded. [`bench_ppo_step`] sets the variable for its duration and restores it.
+//! Threads: as in training, `threads` > 1 splits the minibatch's rows over that many threads,
+//! each running its matrix products alone ([`crate::single_threaded`]: the crate's AVX-512
+//! kernel where the CPU has it, else `gemm` without rayon), and sums the gradients.
+//! `matmul_only_ms` is the step's products through candle's matmul, which reads
+//! `RAYON_NUM_THREADS` on every call; [`bench_ppo_step`] sets that variable to `threads` for
+//! its duration and restores it.
 
 use std::time::Instant;
 
@@ -118,13 +121,27 @@ fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     )?;
     let mut ppo = Ppo::new(model, PpoConfig::default())?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mb = random_minibatch(&ppo, cfg.batch, cfg.wrench_dim == WRENCH_DIM, &mut rng)?;
+    let wrench = cfg.wrench_dim == WRENCH_DIM;
+    let mb = random_minibatch(&ppo, cfg.batch, wrench, &mut rng)?;
+    // The training path: the rows split over `threads` (one shard on one thread).
+    let shards = cfg.threads.min(cfg.batch / 2).max(1);
+    let sizes: Vec<usize> = (0..shards)
+        .map(|i| cfg.batch / shards + usize::from(i < cfg.batch % shards))
+        .collect();
+    let shard_mbs = sizes
+        .iter()
+        .map(|&n| random_minibatch(&ppo, n, wrench, &mut rng))
+        .collect::<Result<Vec<_>>>()?;
     let time_steps = |ppo: &mut Ppo, path: GradPath, repeats: usize| -> Result<Vec<f64>> {
-        ppo.step_minibatch(&mb, path)?; // warm-up
+        let step = |ppo: &mut Ppo| match path {
+            GradPath::Fast => ppo.step_shards(&shard_mbs),
+            GradPath::Autograd => ppo.step_minibatch(&mb, path),
+        };
+        step(ppo)?; // warm-up
         let mut t = Vec::with_capacity(repeats);
         for _ in 0..repeats {
             let t0 = Instant::now();
-            ppo.step_minibatch(&mb, path)?;
+            step(ppo)?;
             t.push(t0.elapsed().as_secs_f64() * 1e3);
         }
         t.sort_by(f64::total_cmp);
@@ -144,7 +161,7 @@ fn run(cfg: &BenchConfig) -> Result<BenchReport> {
     }
     let actor_forward_ms = t0.elapsed().as_secs_f64() * 1e3 / 5.0;
     Ok(BenchReport {
-        engine: "warl-learner (AVX-512 sgemm or candle 0.11 matmul, fused bias+ELU, hand-written MLP backward)"
+        engine: "warl-learner (rows split over threads, each with single-threaded AVX-512 sgemm or gemm; fused bias+ELU, hand-written MLP backward)"
             .into(),
         batch: cfg.batch,
         obs: cfg.obs_dim,

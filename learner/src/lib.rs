@@ -16,7 +16,7 @@
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
 //! | [`tensorboard`] | TensorBoard event files mirroring `metrics.jsonl` |
 //! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
-//! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, AVX-512 matmul: a fast step |
+//! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, single-threaded matmul ([`single_threaded`]): a fast step |
 //! | [`alloc`] | [`tune_allocator`]: keep freed tensor buffers for reuse (no page faults per step) |
 
 pub mod adam;
@@ -45,5 +45,8 @@ pub use error::{LearnerError, Result};
 pub use gae::{compute_gae, GaeInputs, GaeOutput};
 pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
 pub use normalizer::{NormalizerState, ObsNormalizer};
-pub use ppo::{adaptive_learning_rate, GradPath, Ppo, PpoUndo, RolloutStorage, UpdateStats};
+pub use ppo::{
+    adaptive_learning_rate, GradPath, Ppo, PpoUndo, RolloutStorage, UpdateStats, UpdateTimes,
+};
+pub use sgemm::single_threaded;
 pub use student::{DistillConfig, PropHistory, Student, StudentDims};

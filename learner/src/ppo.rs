@@ -20,13 +20,19 @@
 //! then the adaptive schedule (KL of old vs new policy, before the step, as rsl_rl),
 //! global grad-norm clipping to `max_grad_norm`, and an Adam step.
 //!
-//! Speed: the MLPs run through [`crate::mlp`]'s fused forward and hand-written backward;
+//! Speed: with [`Ppo::set_threads`] > 1 each minibatch's rows are split over that many
+//! threads, each computing the gradient of its rows with single-threaded matrix products
+//! ([`crate::single_threaded`]); the gradients are then summed, weighted by rows (every loss
+//! term is a mean over rows, so this is the whole minibatch's gradient, up to summation
+//! order). candle's own multi-threaded matmul scales far worse at these sizes.
+//! The MLPs run through [`crate::mlp`]'s fused forward and hand-written backward;
 //! only the cheap loss on the network outputs (`[B, 12]`, `[B, 7]`, `[B, 1]`) goes through
 //! candle autograd, and its gradients w.r.t. the outputs seed the hand-written backward.
 //! [`GradPath::Autograd`] runs everything through candle autograd and is kept as the
 //! reference the tests compare against.
 
 use std::collections::BTreeMap;
+use std::time::Instant;
 
 use candle_core::{Tensor, Var};
 use rand::seq::SliceRandom;
@@ -40,6 +46,7 @@ use crate::error::{check_len, LearnerError, Result};
 use crate::gae::{compute_gae, GaeInputs};
 use crate::mlp::{with_slice, LayerGrad, Mlp, MlpTape};
 use crate::model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
+use crate::sgemm::single_threaded;
 
 /// Bounds of the adaptive learning rate (hard-coded in rsl_rl).
 pub const MIN_LEARNING_RATE: f32 = 1e-5;
@@ -254,6 +261,19 @@ pub struct UpdateStats {
     pub clip_fraction: f32,
 }
 
+/// Where the last [`Ppo::update`] spent its time (seconds).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateTimes {
+    /// Returns and advantages.
+    pub gae_s: f64,
+    /// Gathering minibatch rows and normalising their advantages.
+    pub gather_s: f64,
+    /// Forward, loss and backward of every minibatch (over the row-split threads).
+    pub gradients_s: f64,
+    /// Gradient sum over row shards, adaptive rate, grad-norm clip, Adam, std bound.
+    pub optimizer_s: f64,
+}
+
 /// How gradients are computed (the fast path is the default; the other is the reference).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GradPath {
@@ -331,7 +351,14 @@ pub struct Ppo {
     model: ActorCritic,
     config: PpoConfig,
     optimizer: Adam,
+    /// Row shards per minibatch (1: one gradient pass, candle's matmul threading).
+    threads: usize,
+    times: UpdateTimes,
 }
+
+/// A minibatch is not split into shards smaller than this (thread start-up and the
+/// gradient sum would cost more than they save).
+const MIN_ROWS_PER_SHARD: usize = 256;
 
 impl Ppo {
     pub fn new(model: ActorCritic, config: PpoConfig) -> Result<Self> {
@@ -341,7 +368,24 @@ impl Ppo {
             model,
             config,
             optimizer,
+            threads: 1,
+            times: UpdateTimes::default(),
         })
+    }
+
+    /// Split every minibatch's rows over `threads` threads (see the module doc); 1 (the
+    /// default) runs one pass on the calling thread.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Where the last [`Self::update`] spent its time.
+    pub fn last_update_times(&self) -> UpdateTimes {
+        self.times
     }
 
     pub fn model(&self) -> &ActorCritic {
@@ -426,6 +470,8 @@ impl Ppo {
     ) -> Result<UpdateStats> {
         let dims = self.model.dims();
         storage.validate(dims)?;
+        self.times = UpdateTimes::default();
+        let t_gae = Instant::now();
         let gae = compute_gae(&GaeInputs {
             num_steps: storage.num_steps,
             num_envs: storage.num_envs,
@@ -438,6 +484,7 @@ impl Ppo {
             gamma: self.config.gamma,
             lam: self.config.lam,
         })?;
+        self.times.gae_s = t_gae.elapsed().as_secs_f64();
         let total = storage.num_steps * storage.num_envs;
         let mb_size = total / self.config.num_mini_batches;
         if mb_size < 2 {
@@ -455,8 +502,7 @@ impl Ppo {
                 .chunks_exact(mb_size)
                 .take(self.config.num_mini_batches)
             {
-                let mb = self.gather(storage, &gae.advantages, &gae.returns, idx)?;
-                let s = self.step_minibatch(&mb, GradPath::Fast)?;
+                let s = self.step_rows(storage, &gae.advantages, &gae.returns, idx)?;
                 sum.policy_loss += s.policy_loss;
                 sum.value_loss += s.value_loss;
                 sum.entropy += s.entropy;
@@ -479,10 +525,25 @@ impl Ppo {
     }
 
     /// Gather the rows `idx` of a rollout and normalise their advantages.
+    #[cfg(test)]
     pub(crate) fn gather(
         &self,
         s: &RolloutStorage,
         advantages: &[f32],
+        returns: &[f32],
+        idx: &[usize],
+    ) -> Result<MiniBatch> {
+        let mut adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
+        normalize_advantages(&mut adv);
+        self.gather_normalized(s, adv, returns, idx)
+    }
+
+    /// [`Self::gather`] with the rows' advantages already normalised (over the minibatch they
+    /// belong to, which may be larger than `idx`).
+    fn gather_normalized(
+        &self,
+        s: &RolloutStorage,
+        adv: Vec<f32>,
         returns: &[f32],
         idx: &[usize],
     ) -> Result<MiniBatch> {
@@ -499,8 +560,6 @@ impl Ppo {
         let tensor = |v: Vec<f32>, k: usize| Tensor::from_vec(v, (b, k), dev);
         let vec1 = |v: Vec<f32>| Tensor::from_vec(v, b, dev);
         let active = s.wrench_active;
-        let mut adv = rows(advantages, 1);
-        normalize_advantages(&mut adv);
         Ok(MiniBatch {
             size: b,
             obs: tensor(rows(&s.obs, dims.obs_dim), dims.obs_dim)?,
@@ -525,9 +584,71 @@ impl Ppo {
         })
     }
 
+    /// One optimiser step on the rows `idx` of a rollout, split over [`Self::threads`].
+    fn step_rows(
+        &mut self,
+        s: &RolloutStorage,
+        advantages: &[f32],
+        returns: &[f32],
+        idx: &[usize],
+    ) -> Result<StepStats> {
+        let shards = self.threads.min(idx.len() / MIN_ROWS_PER_SHARD).max(1);
+        let t_gather = Instant::now();
+        let mut adv: Vec<f32> = idx.iter().map(|&i| advantages[i]).collect();
+        normalize_advantages(&mut adv);
+        let chunk = idx.len().div_ceil(shards);
+        let mbs = idx
+            .chunks(chunk)
+            .zip(adv.chunks(chunk))
+            .map(|(ix, a)| self.gather_normalized(s, a.to_vec(), returns, ix))
+            .collect::<Result<Vec<_>>>()?;
+        self.times.gather_s += t_gather.elapsed().as_secs_f64();
+        self.step_shards(&mbs)
+    }
+
+    /// One optimiser step on a minibatch given as row shards (one thread each, the first on
+    /// the calling thread), their gradients summed by rows.
+    pub(crate) fn step_shards(&mut self, mbs: &[MiniBatch]) -> Result<StepStats> {
+        let t_gradients = Instant::now();
+        let g = if mbs.len() == 1 {
+            self.compute_gradients(&mbs[0], GradPath::Fast)?
+        } else {
+            let this = &*self;
+            let parts: Vec<Result<Gradients>> = std::thread::scope(|scope| {
+                let pass =
+                    |mb: &MiniBatch| single_threaded(|| this.compute_gradients(mb, GradPath::Fast));
+                let others: Vec<_> = mbs[1..]
+                    .iter()
+                    .map(|mb| scope.spawn(move || pass(mb)))
+                    .collect();
+                let mut out = vec![pass(&mbs[0])];
+                out.extend(others.into_iter().map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(LearnerError::InvalidInput(
+                            "a gradient thread panicked".into(),
+                        ))
+                    })
+                }));
+                out
+            });
+            let sizes: Vec<usize> = mbs.iter().map(|m| m.size).collect();
+            sum_shards(parts.into_iter().collect::<Result<Vec<_>>>()?, &sizes)
+        };
+        let t_opt = Instant::now();
+        self.times.gradients_s += (t_opt - t_gradients).as_secs_f64();
+        let stats = self.apply_gradients(g, mbs[0].wrench_active);
+        self.times.optimizer_s += t_opt.elapsed().as_secs_f64();
+        stats
+    }
+
     /// One optimiser step on a minibatch: gradients, adaptive lr, grad clip, Adam.
     pub(crate) fn step_minibatch(&mut self, mb: &MiniBatch, path: GradPath) -> Result<StepStats> {
         let g = self.compute_gradients(mb, path)?;
+        self.apply_gradients(g, mb.wrench_active)
+    }
+
+    /// Adaptive lr, grad clip and Adam with one minibatch's gradients.
+    fn apply_gradients(&mut self, g: Gradients, wrench_active: bool) -> Result<StepStats> {
         let mut stats = g.stats;
         if self.config.schedule == Schedule::Adaptive {
             let lr = adaptive_learning_rate(self.learning_rate(), stats.kl, self.config.desired_kl);
@@ -551,7 +672,7 @@ impl Ppo {
         if coef < 1.0 {
             grads.iter_mut().flatten().for_each(|x| *x *= coef);
         }
-        let params = self.trainable(mb.wrench_active);
+        let params = self.trainable(wrench_active);
         debug_assert!(params.iter().map(|(n, _)| n).eq(g.names.iter()));
         self.optimizer.step(&params, &grads)?;
         self.model.clamp_noise_std()?;
@@ -747,6 +868,39 @@ impl Ppo {
     }
 }
 
+/// The gradient and statistics of a whole minibatch from those of its row shards: every loss
+/// term is a mean over rows, so each shard counts by its share of the rows.
+fn sum_shards(parts: Vec<Gradients>, sizes: &[usize]) -> Gradients {
+    let total: usize = sizes.iter().sum();
+    let mut it = parts.into_iter().zip(sizes);
+    let (first, &n0) = it.next().expect("at least one shard");
+    let w0 = n0 as f32 / total as f32;
+    let mut out = first;
+    out.grads.iter_mut().flatten().for_each(|x| *x *= w0);
+    let st = &mut out.stats;
+    for v in [
+        &mut st.policy_loss,
+        &mut st.value_loss,
+        &mut st.entropy,
+        &mut st.kl,
+        &mut st.clip_fraction,
+    ] {
+        *v *= w0;
+    }
+    for (g, &n) in it {
+        let w = n as f32 / total as f32;
+        for (acc, gi) in out.grads.iter_mut().zip(&g.grads) {
+            acc.iter_mut().zip(gi).for_each(|(a, b)| *a += w * b);
+        }
+        out.stats.policy_loss += w * g.stats.policy_loss;
+        out.stats.value_loss += w * g.stats.value_loss;
+        out.stats.entropy += w * g.stats.entropy;
+        out.stats.kl += w * g.stats.kl;
+        out.stats.clip_fraction += w * g.stats.clip_fraction;
+    }
+    out
+}
+
 /// The wrench buffers matter only in the Joint+Wrench phase.
 fn active_only(v: &Option<Vec<f32>>, active: bool) -> Option<&Vec<f32>> {
     if active {
@@ -845,6 +999,58 @@ mod tests {
         );
         assert_eq!(adaptive_learning_rate(1.2e-5, 1.0, d), 1e-5);
         assert_eq!(adaptive_learning_rate(9e-3, 0.0001, d), 1e-2);
+    }
+
+    /// Rows split over threads give the one-pass update up to summation order: same
+    /// statistics, same weights after 5 epochs x 4 minibatches of 512 rows (2 shards each).
+    #[test]
+    fn row_split_update_matches_the_one_pass_update() {
+        for (wrench, active) in [(7, true), (7, false)] {
+            let model = small_model(wrench, 6, 11);
+            let s = rollout(&model, 32, 64, active, 12);
+            let bytes = model.to_safetensors_bytes().unwrap();
+            let run = |threads: usize| {
+                let m = ActorCritic::from_safetensors_bytes(&bytes).unwrap();
+                let mut p = Ppo::new(m, PpoConfig::default()).unwrap();
+                p.set_threads(threads);
+                let st = p.update(&s, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+                (st, weights(&p, ""))
+            };
+            let (one, w1) = run(1);
+            let (two, w2) = run(2);
+            for (what, a, b) in [
+                ("policy_loss", one.policy_loss, two.policy_loss),
+                ("value_loss", one.value_loss, two.value_loss),
+                ("kl", one.kl, two.kl),
+                ("clip_fraction", one.clip_fraction, two.clip_fraction),
+                ("grad_norm", one.grad_norm, two.grad_norm),
+                ("learning_rate", one.learning_rate, two.learning_rate),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-4 * a.abs().max(1.0),
+                    "{what}: {a} vs {b}"
+                );
+            }
+            let mut moved = 0.0f32;
+            for (a, b) in w1.iter().zip(&w2) {
+                for (x, y) in a.iter().zip(b) {
+                    assert!((x - y).abs() <= 1e-4, "weights differ: {x} vs {y}");
+                    moved = moved.max((x - y).abs());
+                }
+            }
+            assert!(
+                w1 != weights(
+                    &Ppo::new(
+                        ActorCritic::from_safetensors_bytes(&bytes).unwrap(),
+                        PpoConfig::default()
+                    )
+                    .unwrap(),
+                    ""
+                ),
+                "the update moved the weights"
+            );
+            eprintln!("wrench {wrench} active {active}: max weight difference {moved:e}");
+        }
     }
 
     #[test]

@@ -48,6 +48,8 @@ pub struct LearnerServiceConfig {
     /// Batches more than this many versions old are dropped (and counted).
     pub max_policy_lag: u64,
     pub resume: bool,
+    /// Threads each minibatch's rows are split over ([`Ppo::set_threads`]).
+    pub threads: usize,
 }
 
 /// Which checkpoints are kept: the newest `keep_last` and every iteration divisible by
@@ -149,6 +151,39 @@ pub struct IterationMetrics {
     /// Per-term reward, mean per env step (names from Tables II-III).
     pub reward_terms: BTreeMap<String, f32>,
     pub wall_time_s: f64,
+    /// Where the iteration's time went (absent in metrics written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<IterationTiming>,
+}
+
+/// Where one iteration's time went, in seconds (`metrics.jsonl` `timing`).
+///
+/// `collect_time_s` = `first_batch_s` + `slowest_actor_s`; `learn_time_s` is `storage_s` +
+/// the update's four parts + `normalizer_s`; `iteration_s` adds `publish_s` and the metrics,
+/// telemetry and checkpoint writes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationTiming {
+    /// The whole iteration, publish to publish.
+    pub iteration_s: f64,
+    /// Serialising the weights and publishing them.
+    pub publish_s: f64,
+    /// Published -> the version's first rollout batch in.
+    pub first_batch_s: f64,
+    /// First batch -> the last live actor's batch in (waiting for the slowest actor).
+    pub slowest_actor_s: f64,
+    /// Copying and decoding the batches (inside the collect time).
+    pub decode_s: f64,
+    /// Building the time-major storage and normalising its observations.
+    pub storage_s: f64,
+    /// [`crate::UpdateTimes`]: GAE, gathering, forward/backward, optimiser.
+    pub update: crate::UpdateTimes,
+    /// Updating the observation normaliser.
+    pub normalizer_s: f64,
+    /// Threads the minibatch rows were split over.
+    pub learn_threads: usize,
+    /// The actors' own account ([`warl_proto::CollectTimes`]), mean over this iteration's
+    /// batches.
+    pub actor: warl_proto::CollectTimes,
 }
 
 /// What a checkpoint's `latest.json` records (the tensors live beside it).
@@ -320,8 +355,12 @@ pub fn storage_from_batches(
             };
             copy(&mut s.obs, &b.obs, od);
             copy(&mut s.joint_actions, &b.joint_actions, nj);
+            copy(&mut s.joint_mean, &b.joint_mean, nj);
             if let Some(w) = s.wrench_actions.as_mut() {
                 copy(w, &b.wrench_actions, WRENCH_DIM);
+            }
+            if let Some(w) = s.wrench_mean.as_mut() {
+                copy(w, &b.wrench_mean, WRENCH_DIM);
             }
             copy(&mut s.log_probs, &b.log_probs, 1);
             copy(&mut s.values, &b.values, 1);
@@ -341,12 +380,11 @@ pub fn storage_from_batches(
         off += n;
     }
     norm.normalize(&mut s.obs)?;
-    // Behaviour distribution = the model of this version (not yet updated).
-    let (jm, wm) = model.act_deterministic(&s.obs, t * n_total)?;
-    s.joint_mean = jm;
+    // Behaviour distribution = the model of this version (not yet updated): the means are the
+    // actors' (they computed them to act; recomputing them here cost a forward of pi_j and
+    // pi_w over the whole batch), the log-stds are this version's.
     s.joint_log_std = model.joint_log_std()?;
     if s.wrench_active {
-        s.wrench_mean = wm;
         s.wrench_log_std = model.wrench_log_std()?;
     }
     Ok(s)
@@ -402,6 +440,7 @@ pub async fn run_learner(
                 0.0,
             )
         };
+    ppo.set_threads(cfg.threads);
     let _token = warl_bus::declare_alive(&session, &cfg.run, ROLE_LEARNER, "0")
         .await
         .map_err(bus)?;
@@ -475,6 +514,7 @@ pub async fn run_learner(
 
     while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
         let version = iteration;
+        let it_start = Instant::now();
         let (mean, var) = (norm.state().mean.clone(), norm.state().var.clone());
         let mut update = PolicyUpdate {
             version,
@@ -486,9 +526,11 @@ pub async fn run_learner(
         };
         policy_pub.publish(update.encode()).await.map_err(bus)?;
         let mut published_at = Instant::now();
+        let publish_s = it_start.elapsed().as_secs_f64();
 
         // Gather this version's rollouts from the live actors.
         let t0 = Instant::now();
+        let mut decode_s = 0.0f64;
         let mut batches: Vec<RolloutBatch> = Vec::new();
         let mut first_at: Option<Instant> = None;
         let mut lag_max = 0u64;
@@ -527,6 +569,7 @@ pub async fn run_learner(
             }
             let got = tokio::time::timeout(Duration::from_millis(50), rollouts.recv()).await;
             let Ok(Some(r)) = got else { continue };
+            decode_s += r.decode_s;
             let b = r.msg;
             let lag = version.saturating_sub(b.policy_version);
             if b.policy_version > version
@@ -557,6 +600,7 @@ pub async fn run_learner(
             break; // shutdown while waiting
         }
         let collect_time = t0.elapsed().as_secs_f64();
+        let first_batch_s = first_at.map_or(collect_time, |f| (f - t0).as_secs_f64());
         while let Some(s) = curriculum.try_recv() {
             if let Ok(cs) = CurriculumState::from_json(s.payload().to_bytes()) {
                 cstate = Some(cs);
@@ -573,15 +617,18 @@ pub async fn run_learner(
         // episodes of the failed collection still reach the curriculum).
         let (undo, norm_before) = (ppo.undo_point(), norm.clone());
         let learned = tokio::task::block_in_place(|| -> crate::Result<_> {
+            let t_storage = Instant::now();
             let storage = storage_from_batches(&batches, ppo.model(), &norm)?;
+            let storage_s = t_storage.elapsed().as_secs_f64();
             let n = storage.num_steps * storage.num_envs;
             let stats = ppo.update(&storage, &mut rng)?;
+            let t_norm = Instant::now();
             for b in &batches {
                 norm.update(&b.obs, (b.num_steps * b.num_envs) as usize)?;
             }
-            Ok((stats, n as u64))
+            Ok((stats, n as u64, storage_s, t_norm.elapsed().as_secs_f64()))
         });
-        let (stats, env_steps) = match learned {
+        let (stats, env_steps, storage_s, normalizer_s) = match learned {
             Ok(x) => x,
             Err(e) => {
                 ppo.undo(undo, &update.weights)?;
@@ -668,6 +715,18 @@ pub async fn run_learner(
             actors: batches.iter().map(|b| b.actor_id.clone()).collect(),
             reward_terms: terms.clone(),
             wall_time_s: wall0 + started.elapsed().as_secs_f64(),
+            timing: Some(IterationTiming {
+                iteration_s: it_start.elapsed().as_secs_f64(),
+                publish_s,
+                first_batch_s,
+                slowest_actor_s: collect_time - first_batch_s,
+                decode_s,
+                storage_s,
+                update: ppo.last_update_times(),
+                normalizer_s,
+                learn_threads: ppo.threads(),
+                actor: mean_times(&batches),
+            }),
         };
         use std::io::Write;
         let line =
@@ -735,6 +794,24 @@ pub async fn run_learner(
     checkpoint(&cfg, &ppo, &norm, iteration, wall0)?;
     info!(iteration, "learner stopped; checkpoint written");
     Ok(report)
+}
+
+/// Field-wise mean of the batches' [`warl_proto::CollectTimes`].
+fn mean_times(batches: &[RolloutBatch]) -> warl_proto::CollectTimes {
+    let n = batches.len().max(1) as f32;
+    let mut m = warl_proto::CollectTimes::default();
+    for t in batches.iter().map(|b| &b.times) {
+        m.policy_wait_s += t.policy_wait_s / n;
+        m.policy_load_s += t.policy_load_s / n;
+        m.curriculum_wait_s += t.curriculum_wait_s / n;
+        m.env_step_s += t.env_step_s / n;
+        m.physics_s += t.physics_s / n;
+        m.task_s += t.task_s / n;
+        m.policy_forward_s += t.policy_forward_s / n;
+        m.collect_s += t.collect_s / n;
+        m.publish_prev_s += t.publish_prev_s / n;
+    }
+    m
 }
 
 /// Saves the learner's checkpoint, then drops those the run's retention does not keep (a

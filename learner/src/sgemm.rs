@@ -1,12 +1,17 @@
-//! Single-threaded AVX-512 SGEMM for the MLP step.
+//! Single-threaded matrix products for the MLP step, and the switch that keeps them on one
+//! thread.
 //!
-//! Why: a PPO minibatch step is ~90 % matrix products, and candle 0.11's CPU matmul (the
-//! `gemm` crate) only uses its AVX2/FMA kernels unless `gemm`'s `x86-v4` feature is turned
-//! on, which this crate cannot do from its own manifest. On AVX-512 CPUs this BLIS-style
-//! kernel (12 x 32 register tile, packed panels, K blocked for L1) roughly doubles the
-//! peak. It is used only when the CPU has AVX-512F and candle runs single-threaded
-//! (`RAYON_NUM_THREADS=1`); otherwise [`matmul`] is candle's (multi-threaded) matmul.
-//! The result is checked against candle in the tests.
+//! Why: a PPO minibatch step is ~90 % matrix products. candle 0.11's CPU matmul (the `gemm`
+//! crate) splits every product over `RAYON_NUM_THREADS` threads, which scales badly at our
+//! sizes (a 4096-row step: 220 ms on 1 thread, 162 ms on 2, on a 2-core AVX2 EPYC), and it
+//! only uses its AVX2/FMA kernels unless `gemm`'s `x86-v4` feature is on. So the learner
+//! splits a minibatch's rows over threads itself ([`crate::ppo`]), each thread running its
+//! products here on its own ([`single_threaded`]): the AVX-512 kernel below (12 x 32 register
+//! tile, packed panels, K blocked for L1) on CPUs that have it, else `gemm` with no
+//! parallelism. Outside [`single_threaded`], and with `RAYON_NUM_THREADS` > 1, [`matmul`] is
+//! candle's multi-threaded matmul. Results are checked against candle in the tests.
+
+use std::cell::Cell;
 
 use candle_core::{Storage, Tensor};
 
@@ -17,12 +22,90 @@ const NR: usize = 32;
 const KC: usize = 192;
 const MC: usize = 16 * MR;
 
+thread_local! {
+    /// Set by [`single_threaded`]: this thread's products use no other thread.
+    static SINGLE: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every matrix product of this thread on this thread alone. The learner's
+/// row-split workers and the actors' batched inference run in here, so that two of them never
+/// share (and wait on) rayon's global pool.
+pub fn single_threaded<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SINGLE.with(|s| s.set(self.0));
+        }
+    }
+    let _restore = Restore(SINGLE.with(|s| s.replace(true)));
+    f()
+}
+
+fn on_one_thread() -> bool {
+    SINGLE.with(|s| s.get()) || candle_core::utils::get_num_threads() == 1
+}
+
 /// `a @ b` for 2-D f32 CPU tensors of any strides.
 pub(crate) fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
-    if !use_avx512() {
+    if !on_one_thread() {
         return Ok(a.matmul(b)?);
     }
-    matmul_avx512(a, b)
+    if has_avx512() {
+        return matmul_avx512(a, b);
+    }
+    if SINGLE.with(|s| s.get()) {
+        return matmul_gemm_serial(a, b);
+    }
+    Ok(a.matmul(b)?)
+}
+
+/// `gemm` (candle's own kernel crate) with no parallelism, whatever `RAYON_NUM_THREADS` says.
+fn matmul_gemm_serial(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let (m, k) = a.dims2()?;
+    let (k2, n) = b.dims2()?;
+    if k != k2 || a.dtype() != candle_core::DType::F32 || b.dtype() != candle_core::DType::F32 {
+        return Ok(a.matmul(b)?);
+    }
+    let (sa, la) = a.storage_and_layout();
+    let (sb, lb) = b.storage_and_layout();
+    let (Storage::Cpu(ca), Storage::Cpu(cb)) = (&*sa, &*sb) else {
+        return Ok(a.matmul(b)?);
+    };
+    let (da, db) = (ca.as_slice::<f32>()?, cb.as_slice::<f32>()?);
+    // Bounds-check both views before handing raw pointers to the kernel.
+    let va = View::new(da, la.start_offset(), m.max(1), k.max(1), la.stride())?;
+    let vb = View::new(db, lb.start_offset(), k.max(1), n.max(1), lb.stride())?;
+    let mut c = vec![0.0f32; m * n];
+    if m > 0 && n > 0 && k > 0 {
+        // SAFETY: both views are in bounds for m x k and k x n at their strides (checked
+        // above); `c` is a contiguous m x n row-major buffer; read_dst = false so alpha and
+        // c's contents are ignored.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                n as isize,
+                false,
+                va.data.as_ptr().add(va.off),
+                va.cs as isize,
+                va.rs as isize,
+                vb.data.as_ptr().add(vb.off),
+                vb.cs as isize,
+                vb.rs as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
+    drop((sa, sb));
+    Ok(Tensor::from_vec(c, (m, n), a.device())?)
 }
 
 /// The AVX-512 path regardless of the thread setting (the caller checked the CPU).
@@ -42,7 +125,7 @@ fn matmul_avx512(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let vb = View::new(db, lb.start_offset(), k, n, lb.stride())?;
     // Not zeroed: the first K block stores every element of C before any block reads it.
     let mut c: Vec<f32> = Vec::with_capacity(m * n);
-    // SAFETY: `use_avx512` checked the CPU; views are bounds-checked in `View::new`; the
+    // SAFETY: `has_avx512` checked the CPU; views are bounds-checked in `View::new`; the
     // kernel writes all m x n elements of `c` (k >= 1), so the length can then be set.
     unsafe {
         sgemm_avx512(&va, &vb, c.as_mut_ptr(), m, n, k);
@@ -52,10 +135,10 @@ fn matmul_avx512(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     Ok(Tensor::from_vec(c, (m, n), a.device())?)
 }
 
-fn use_avx512() -> bool {
+fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f") && candle_core::utils::get_num_threads() == 1
+        std::arch::is_x86_feature_detected!("avx512f")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -248,13 +331,57 @@ unsafe fn kernel<const ROWS: bool>(
 
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn sgemm_avx512(_: &View<'_>, _: &View<'_>, _: *mut f32, _: usize, _: usize, _: usize) {
-    unreachable!("use_avx512 is false off x86-64")
+    unreachable!("has_avx512 is false off x86-64")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    /// The serial `gemm` path (every CPU) and the thread-local switch.
+    #[test]
+    fn serial_gemm_matches_candle_and_the_switch_is_scoped() {
+        let d = Device::Cpu;
+        for (m, k, n) in [(37, 45, 50), (200, 400, 33), (1, 227, 512), (64, 1, 40)] {
+            let a = Tensor::randn(0f32, 1.0, (m, k), &d).unwrap();
+            let b = Tensor::randn(0f32, 1.0, (n, k), &d).unwrap().t().unwrap();
+            let want: Vec<f32> = a
+                .matmul(&b)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let scale = want.iter().fold(1.0f32, |s, x| s.max(x.abs()));
+            let got: Vec<f32> = single_threaded(|| matmul(&a, &b))
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let serial: Vec<f32> = matmul_gemm_serial(&a, &b)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            for ((g, s), w) in got.iter().zip(&serial).zip(&want) {
+                assert!((g - w).abs() <= 1e-5 * scale, "{m}x{k}x{n}: {g} vs {w}");
+                assert!((s - w).abs() <= 1e-5 * scale, "{m}x{k}x{n}: {s} vs {w}");
+            }
+        }
+        assert!(!SINGLE.with(|s| s.get()));
+        single_threaded(|| {
+            assert!(SINGLE.with(|s| s.get()));
+            single_threaded(|| ());
+            assert!(
+                SINGLE.with(|s| s.get()),
+                "a nested scope restores, not clears"
+            );
+        });
+        assert!(!SINGLE.with(|s| s.get()), "the switch ends with its scope");
+    }
 
     #[test]
     fn matches_candle_for_odd_shapes_and_transposes() {

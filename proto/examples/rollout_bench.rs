@@ -26,6 +26,8 @@ fn main() {
         obs: fill(tn * obs as usize),
         joint_actions: fill(tn * j as usize),
         wrench_actions: fill(tn * WRENCH_DIM as usize),
+        joint_mean: fill(tn * j as usize),
+        wrench_mean: fill(tn * WRENCH_DIM as usize),
         log_probs: fill(tn),
         values: fill(tn),
         rewards: fill(tn),

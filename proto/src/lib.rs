@@ -31,9 +31,11 @@ pub use error::ProtoError;
 pub use json::MAX_JSON_BYTES;
 pub use limits::Limits;
 pub use policy::PolicyUpdate;
-pub use rollout::{RolloutBatch, WRENCH_DIM};
+pub use rollout::{CollectTimes, RolloutBatch, WRENCH_DIM};
 pub use stats::LearnerStats;
 pub use wrench::SavedWrench;
 
 /// Version of the wire format; carried by every message and checked on decode.
-pub const PROTOCOL_VERSION: u16 = 1;
+/// 2: rollout batches carry the behaviour means (`joint_mean`, `wrench_mean`) and the
+/// actor's [`CollectTimes`].
+pub const PROTOCOL_VERSION: u16 = 2;

@@ -19,6 +19,57 @@ const MAGIC: [u8; 4] = *b"WRLR";
 /// torque xyz and one extra channel (paper Sec. III-B).
 pub const WRENCH_DIM: u32 = 7;
 
+/// Where an actor's time went in the iteration of a batch (seconds, wall time unless noted).
+/// Telemetry only: the learner averages it over actors into its metrics
+/// (`metrics.jsonl` `timing`) and `warl bench iteration` reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct CollectTimes {
+    /// Waiting for a newer policy after publishing the previous batch (this spans the
+    /// learner's update of the previous version).
+    pub policy_wait_s: f32,
+    /// Decoding the policy update and building the model and normaliser.
+    pub policy_load_s: f32,
+    /// Waiting for the curriculum state that applies to this version.
+    pub curriculum_wait_s: f32,
+    /// Wall time of the env steps (physics and task work below, on the shard's threads).
+    pub env_step_s: f32,
+    /// Physics substeps (PD law, rapier step), summed over the shard's threads.
+    pub physics_s: f32,
+    /// Observations, rewards and resets, summed over the shard's threads.
+    pub task_s: f32,
+    /// Policy inference: normalising, acting, and the critic's bootstrap and last values.
+    pub policy_forward_s: f32,
+    /// The whole collection of the `T` steps.
+    pub collect_s: f32,
+    /// Encoding and publishing the previous batch (this one's is not known when it is sent).
+    pub publish_prev_s: f32,
+}
+
+impl CollectTimes {
+    /// At most a day each, finite and not negative.
+    fn validate(&self) -> Result<(), ProtoError> {
+        for (field, v) in [
+            ("times.policy_wait_s", self.policy_wait_s),
+            ("times.policy_load_s", self.policy_load_s),
+            ("times.curriculum_wait_s", self.curriculum_wait_s),
+            ("times.env_step_s", self.env_step_s),
+            ("times.physics_s", self.physics_s),
+            ("times.task_s", self.task_s),
+            ("times.policy_forward_s", self.policy_forward_s),
+            ("times.collect_s", self.collect_s),
+            ("times.publish_prev_s", self.publish_prev_s),
+        ] {
+            if !(v.is_finite() && (0.0..=86_400.0).contains(&v)) {
+                return Err(ProtoError::invalid(
+                    field,
+                    format!("{v} is not a duration in [0, 86400] s"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// `T` policy steps of `N` environments collected under one policy version.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RolloutBatch {
@@ -41,6 +92,11 @@ pub struct RolloutBatch {
     pub joint_actions: Vec<f32>,
     /// `[T*N*wrench_dim]`.
     pub wrench_actions: Vec<f32>,
+    /// `[T*N*num_joints]` behaviour policy's joint means (deterministic pi_j output), so that
+    /// the learner need not run the behaviour forward again for PPO's KL.
+    pub joint_mean: Vec<f32>,
+    /// `[T*N*wrench_dim]` behaviour wrench means (pi_w output) when the wrench acted.
+    pub wrench_mean: Vec<f32>,
     /// `[T*N]`.
     pub log_probs: Vec<f32>,
     /// `[T*N]` critic values.
@@ -61,6 +117,8 @@ pub struct RolloutBatch {
     pub episodes: Vec<EpisodeReport>,
     /// Environments reset because the physics produced NaN/inf.
     pub non_finite_resets: u32,
+    /// Where the actor's time went.
+    pub times: CollectTimes,
 }
 
 #[derive(Serialize)]
@@ -76,6 +134,7 @@ struct EnvelopeRef<'a> {
     non_finite_resets: u32,
     reward_terms: &'a [(String, f32)],
     episodes: &'a [EpisodeReport],
+    times: CollectTimes,
 }
 
 /// Owned twin of [`EnvelopeRef`]; field order must match.
@@ -92,6 +151,7 @@ struct Envelope {
     non_finite_resets: u32,
     reward_terms: Vec<(String, f32)>,
     episodes: Vec<EpisodeReport>,
+    times: CollectTimes,
 }
 
 /// Element counts implied by the header.
@@ -105,10 +165,10 @@ struct Lens {
 }
 
 impl Lens {
-    /// Total raw payload bytes: 7 f32 blocks of size-dependent length plus
+    /// Total raw payload bytes: 9 f32 blocks of size-dependent length plus
     /// 2 flag blocks.
     fn payload_bytes(&self) -> u64 {
-        let floats = self.obs + self.joint + self.wrench + 4 * self.tn + self.last;
+        let floats = self.obs + 2 * self.joint + 2 * self.wrench + 4 * self.tn + self.last;
         4 * floats + 2 * self.tn
     }
 }
@@ -167,6 +227,7 @@ impl RolloutBatch {
             check_finite("reward_terms", &[*v])?;
         }
         validate_reports(&self.episodes, limits)?;
+        self.times.validate()?;
         if let Some(e) = self.episodes.iter().find(|e| e.env >= self.num_envs) {
             return Err(ProtoError::invalid(
                 "episodes.env",
@@ -189,10 +250,12 @@ impl RolloutBatch {
     /// before `encode` to catch bugs at the source.
     pub fn validate(&self, limits: &Limits) -> Result<(), ProtoError> {
         let l = self.validate_header(limits)?;
-        let floats: [(&'static str, u64, &[f32]); 8] = [
+        let floats: [(&'static str, u64, &[f32]); 10] = [
             ("obs", l.obs, &self.obs),
             ("joint_actions", l.joint, &self.joint_actions),
             ("wrench_actions", l.wrench, &self.wrench_actions),
+            ("joint_mean", l.joint, &self.joint_mean),
+            ("wrench_mean", l.wrench, &self.wrench_mean),
             ("log_probs", l.tn, &self.log_probs),
             ("values", l.tn, &self.values),
             ("rewards", l.tn, &self.rewards),
@@ -226,10 +289,13 @@ impl RolloutBatch {
             non_finite_resets: self.non_finite_resets,
             reward_terms: &self.reward_terms,
             episodes: &self.episodes,
+            times: self.times,
         };
         let floats = self.obs.len()
             + self.joint_actions.len()
             + self.wrench_actions.len()
+            + self.joint_mean.len()
+            + self.wrench_mean.len()
             + self.log_probs.len()
             + self.values.len()
             + self.rewards.len()
@@ -240,6 +306,8 @@ impl RolloutBatch {
         w.f32s(&self.obs);
         w.f32s(&self.joint_actions);
         w.f32s(&self.wrench_actions);
+        w.f32s(&self.joint_mean);
+        w.f32s(&self.wrench_mean);
         w.f32s(&self.log_probs);
         w.f32s(&self.values);
         w.f32s(&self.rewards);
@@ -265,6 +333,7 @@ impl RolloutBatch {
             reward_terms: env.reward_terms,
             episodes: env.episodes,
             non_finite_resets: env.non_finite_resets,
+            times: env.times,
             ..RolloutBatch::default()
         };
         let l = batch.validate_header(limits)?;
@@ -272,6 +341,8 @@ impl RolloutBatch {
         batch.obs = r.f32s("obs", l.obs)?;
         batch.joint_actions = r.f32s("joint_actions", l.joint)?;
         batch.wrench_actions = r.f32s("wrench_actions", l.wrench)?;
+        batch.joint_mean = r.f32s("joint_mean", l.joint)?;
+        batch.wrench_mean = r.f32s("wrench_mean", l.wrench)?;
         batch.log_probs = r.f32s("log_probs", l.tn)?;
         batch.values = r.f32s("values", l.tn)?;
         batch.rewards = r.f32s("rewards", l.tn)?;

@@ -57,6 +57,8 @@ fn batch(rng: &mut XorShift, t: u32, n: u32, obs: u32, j: u32, w: u32) -> Rollou
         obs: rng.vec(tn * obs as usize),
         joint_actions: rng.vec(tn * j as usize),
         wrench_actions: rng.vec(tn * w as usize),
+        joint_mean: rng.vec(tn * j as usize),
+        wrench_mean: rng.vec(tn * w as usize),
         log_probs: rng.vec(tn),
         values: rng.vec(tn),
         rewards: rng.vec(tn),
@@ -67,6 +69,11 @@ fn batch(rng: &mut XorShift, t: u32, n: u32, obs: u32, j: u32, w: u32) -> Rollou
         reward_terms: vec![("track".into(), 3.0), ("energy".into(), -0.5)],
         episodes: (0..n.min(3)).map(episode).collect(),
         non_finite_resets: 2,
+        times: warl_proto::CollectTimes {
+            physics_s: 0.25,
+            collect_s: 0.5,
+            ..Default::default()
+        },
     }
 }
 
@@ -80,6 +87,44 @@ fn rollout_round_trip() {
     b.validate(&Limits::default()).unwrap();
     let bytes = b.encode();
     assert_eq!(RolloutBatch::decode(&bytes, &Limits::default()).unwrap(), b);
+}
+
+/// The actor's times are telemetry, but a sender's NaN or negative duration is still rejected
+/// with the field named; the behaviour means are checked like every other block.
+#[test]
+fn rollout_times_and_means_are_validated() {
+    let lim = Limits::default();
+    for bad in [f32::NAN, -1.0, f32::INFINITY, 1e9] {
+        let mut b = small();
+        b.times.curriculum_wait_s = bad;
+        let err = RolloutBatch::decode(&b.encode(), &lim).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ProtoError::Invalid {
+                    field: "times.curriculum_wait_s",
+                    ..
+                }
+            ),
+            "{bad}: {err}"
+        );
+    }
+    let mut b = small();
+    b.joint_mean[1] = f32::NAN;
+    let err = RolloutBatch::decode(&b.encode(), &lim).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            ProtoError::NonFinite {
+                field: "joint_mean",
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let mut b = small();
+    b.wrench_mean.pop();
+    assert!(RolloutBatch::decode(&b.encode(), &lim).is_err());
 }
 
 #[test]
@@ -535,7 +580,7 @@ fn curriculum_state_json() {
     let s = state();
     let json = s.to_json().unwrap();
     assert!(json.contains("\"phase\":\"adaptation\""), "{json}");
-    assert!(json.contains("\"protocol_version\":1"), "{json}");
+    assert!(json.contains("\"protocol_version\":2"), "{json}");
     assert_eq!(CurriculumState::from_json(&json).unwrap(), s);
     let mut bad = state();
     bad.alpha = 1.5;
@@ -548,12 +593,12 @@ fn curriculum_state_json() {
     assert!(bad.to_json().is_err());
     let wrong_alpha = json.replace("\"alpha\":0.64", "\"alpha\":-0.1");
     assert!(CurriculumState::from_json(&wrong_alpha).is_err());
-    let wrong_version = json.replace("\"protocol_version\":1", "\"protocol_version\":2");
+    let wrong_version = json.replace("\"protocol_version\":2", "\"protocol_version\":3");
     assert!(matches!(
         CurriculumState::from_json(&wrong_version),
-        Err(ProtoError::Version { got: 2, .. })
+        Err(ProtoError::Version { got: 3, .. })
     ));
-    let no_version = json.replace("\"protocol_version\":1,", "");
+    let no_version = json.replace("\"protocol_version\":2,", "");
     assert!(CurriculumState::from_json(&no_version).is_err());
     assert!(CurriculumState::from_json(json.replace("adaptation", "bogus")).is_err());
 }

@@ -1,6 +1,7 @@
 //! One environment (a robot, its terrain and its episode) and the batch of them.
 
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -183,6 +184,10 @@ pub struct Env {
     /// The first episode after a staggered start is shorter than the others: it is not
     /// reported (its outcome says nothing about the policy).
     warmup: bool,
+    /// Time spent in [`Env::simulate`] and in the rest of [`Env::step`] since the last
+    /// [`VecEnv::take_times`] (telemetry: where a collection's time goes).
+    physics_time: Duration,
+    task_time: Duration,
 }
 
 /// Result of one env's policy step.
@@ -224,6 +229,8 @@ impl Env {
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
             warmup: false,
+            physics_time: Duration::ZERO,
+            task_time: Duration::ZERO,
         };
         env.perturb_start(spec);
         env.rw.joint_state(&mut env.q, &mut env.qd);
@@ -306,6 +313,12 @@ impl Env {
     /// Runs `decimation` physics steps toward the joint targets `q_ref` with the body-frame
     /// wrench `wrench`, then advances the episode clock.
     pub fn simulate(&mut self, spec: &EnvSpec, q_ref: &[f32], wrench: Wrench) {
+        let t0 = Instant::now();
+        self.simulate_untimed(spec, q_ref, wrench);
+        self.physics_time += t0.elapsed();
+    }
+
+    fn simulate_untimed(&mut self, spec: &EnvSpec, q_ref: &[f32], wrench: Wrench) {
         let axis = task::task_axis(spec.cfg.task.kind);
         let dt = spec.cfg.sim.dt;
         // q and qd are current on entry (read after the last physics step or at reset), so
@@ -348,6 +361,36 @@ impl Env {
     /// that ended by time-out (for the critic's bootstrap), left untouched otherwise.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
+        &mut self,
+        spec: &EnvSpec,
+        joint_action: &[f32],
+        wrench_action: Option<&[f32]>,
+        source: &WrenchSource,
+        w_cur: f32,
+        wrench_penalty: bool,
+        terms: &mut [f32],
+        obs: &mut [f32],
+        final_obs: &mut [f32],
+    ) -> EnvStep {
+        let (t0, physics0) = (Instant::now(), self.physics_time);
+        let out = self.step_untimed(
+            spec,
+            joint_action,
+            wrench_action,
+            source,
+            w_cur,
+            wrench_penalty,
+            terms,
+            obs,
+            final_obs,
+        );
+        let physics = self.physics_time - physics0;
+        self.task_time += t0.elapsed().saturating_sub(physics);
+        out
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn step_untimed(
         &mut self,
         spec: &EnvSpec,
         joint_action: &[f32],
@@ -647,6 +690,17 @@ impl VecEnv {
     /// The paper's "w/o wrench reward" ablation turns the no-wrench penalty off.
     pub fn set_wrench_penalty(&mut self, on: bool) {
         self.wrench_penalty = on;
+    }
+
+    /// Seconds spent in physics and in the task's work (observations, rewards, resets) since
+    /// the last call, summed over envs (so over the pool's threads); the counters restart.
+    pub fn take_times(&mut self) -> (f64, f64) {
+        let (mut physics, mut task) = (Duration::ZERO, Duration::ZERO);
+        for e in &mut self.envs {
+            physics += std::mem::take(&mut e.physics_time);
+            task += std::mem::take(&mut e.task_time);
+        }
+        (physics.as_secs_f64(), task.as_secs_f64())
     }
 
     /// Steps every env with `actions` (N x action_dim, row-major).

@@ -62,6 +62,7 @@ pub fn small_learner(run: &str, run_dir: PathBuf, dims: ModelDims) -> LearnerSer
         republish_after: Duration::from_secs(1),
         max_policy_lag: 1,
         resume: false,
+        threads: 1,
     }
 }
 

@@ -36,6 +36,8 @@ fn one_sample(dims: ModelDims, version: u64) -> RolloutBatch {
         obs: vec![0.1; dims.obs_dim],
         joint_actions: vec![0.0; dims.num_joints],
         wrench_actions: vec![],
+        joint_mean: vec![0.0; dims.num_joints],
+        wrench_mean: vec![],
         log_probs: vec![-1.0],
         values: vec![0.0],
         rewards: vec![0.5],
@@ -46,6 +48,7 @@ fn one_sample(dims: ModelDims, version: u64) -> RolloutBatch {
         reward_terms: vec![],
         episodes: vec![],
         non_finite_resets: 0,
+        times: Default::default(),
     }
 }
 

@@ -104,6 +104,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
             republish_after: Duration::from_secs(120),
             max_policy_lag: 1,
             resume: false,
+            threads: 2,
         },
         stop.clone(),
         move |m| {
@@ -150,6 +151,30 @@ async fn roles_as_tasks_over_a_loopback_router() {
         assert!(m.reward_terms.values().all(|v| v.is_finite()) && !m.reward_terms.is_empty());
         assert_eq!(m.dropped_batches, 0);
         assert_eq!(m.rejected_messages, 0);
+        // Where the time went: the actor's own account came over the wire, the parts fit
+        // inside the wholes they belong to.
+        let t = m.timing.as_ref().expect("timing in metrics");
+        assert_eq!(t.learn_threads, 2);
+        let a = &t.actor;
+        assert!(a.physics_s > 0.0 && a.policy_forward_s > 0.0, "{a:?}");
+        assert!(
+            a.env_step_s <= a.collect_s && a.policy_forward_s <= a.collect_s,
+            "{a:?}"
+        );
+        assert!(t.update.gradients_s > 0.0 && t.update.gae_s > 0.0, "{t:?}");
+        let parts = t.storage_s
+            + t.update.gae_s
+            + t.update.gather_s
+            + t.update.gradients_s
+            + t.update.optimizer_s
+            + t.normalizer_s;
+        assert!(
+            parts <= m.learn_time_s + 1e-6,
+            "{parts} > learn {}",
+            m.learn_time_s
+        );
+        assert!((t.first_batch_s + t.slowest_actor_s - m.collect_time_s).abs() < 1e-9);
+        assert!(t.iteration_s >= m.collect_time_s + m.learn_time_s, "{t:?}");
     }
     let latest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run_dir.join("checkpoints/latest.json")).unwrap())

@@ -1,5 +1,6 @@
 //! `warl`: one binary for every role of the WARL actor-learner system and its tools.
 
+mod bench_iteration;
 mod distill;
 mod eval;
 mod plot;
@@ -29,7 +30,7 @@ struct Cli {
 enum Cmd {
     /// The exploration experiment of the paper (Sec. II-B, Fig. 2).
     Explore(ExploreArgs),
-    /// Benchmarks (`warl bench sim`, `warl bench ppo`).
+    /// Benchmarks (`warl bench sim`, `warl bench ppo`, `warl bench iteration`).
     #[command(subcommand)]
     Bench(BenchCmd),
     /// Train with every role in one process, over Zenoh (router, curriculum, actors, learner).
@@ -114,6 +115,9 @@ enum BenchCmd {
     Sim(BenchSimArgs),
     /// One PPO minibatch step of the default network on candle (CPU).
     Ppo(BenchPpoArgs),
+    /// Whole training iterations through the real roles: where the time goes, and the
+    /// bound the piece benchmarks set.
+    Iteration(bench_iteration::BenchIterationArgs),
 }
 
 #[derive(Args)]
@@ -180,6 +184,7 @@ fn main() -> Result<()> {
         Cmd::Explore(a) => cmd_explore(a),
         Cmd::Bench(BenchCmd::Sim(a)) => cmd_bench_sim(a),
         Cmd::Bench(BenchCmd::Ppo(a)) => cmd_bench_ppo(a),
+        Cmd::Bench(BenchCmd::Iteration(a)) => rt()?.block_on(bench_iteration::run(a)),
         Cmd::Train(a) => rt()?.block_on(roles::train(a)),
         Cmd::Router(a) => rt()?.block_on(roles::router(a)),
         Cmd::Learner(a) => rt()?.block_on(roles::learner(a)),

@@ -75,15 +75,55 @@ fn progress(enabled: bool, total: u64, start: u64) -> ProgressBar {
         ProgressBar::hidden()
     };
     pb.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] it {pos}/{len} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] it {pos}/{len} ETA {eta_precise} | {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     pb.set_position(start);
+    // A resumed run's jump to `start` is not progress: the ETA counts from here.
+    pb.reset_eta();
     pb
 }
 
+/// The progress bar's message, as rsl_rl's console log: where an iteration's time went.
+fn progress_message(m: &warl_learner::service::IterationMetrics) -> String {
+    format!(
+        "{:.0} steps/s (collect {:.2} s, learn {:.2} s) | reward {:.3} | success {:.2} | alpha {:.3} | {}",
+        m.env_steps as f64 / (m.collect_time_s + m.learn_time_s).max(1e-9),
+        m.collect_time_s,
+        m.learn_time_s,
+        m.mean_reward,
+        m.success_rate,
+        m.alpha,
+        m.phase
+    )
+}
+
 pub async fn train(a: TrainArgs) -> Result<()> {
+    let (plan, last) = train_run(a).await?;
+    if let Some(m) = last {
+        println!(
+            "{}",
+            serde_json::json!({
+                "run": plan.run, "dir": plan.run_dir, "iterations": m.iteration + 1,
+                "success_rate": m.success_rate, "mean_reward": m.mean_reward,
+                "alpha": m.alpha, "phase": m.phase, "wall_time_s": m.wall_time_s,
+            })
+        );
+    }
+    Ok(())
+}
+
+/// Every role in this process until the learner stops; the plan it ran and the last
+/// iteration's metrics (`warl train`, `warl bench iteration`).
+pub async fn train_run(
+    a: TrainArgs,
+) -> Result<(
+    crate::train::Plan,
+    Option<warl_learner::service::IterationMetrics>,
+)> {
     let mut run_args = a.run.clone();
     let resume = a.resume.is_some();
     if let Some(r) = &a.resume {
@@ -138,14 +178,7 @@ pub async fn train(a: TrainArgs) -> Result<()> {
     let result =
         warl_learner::service::run_learner(learner_session, lcfg, shutdown.clone(), move |m| {
             pb2.set_position(m.iteration + 1);
-            pb2.set_message(format!(
-                "{:.0} steps/s | reward {:.3} | success {:.2} | alpha {:.3} | {}",
-                m.env_steps as f64 / (m.collect_time_s + m.learn_time_s).max(1e-9),
-                m.mean_reward,
-                m.success_rate,
-                m.alpha,
-                m.phase
-            ));
+            pb2.set_message(progress_message(m));
         })
         .await;
     pb.finish();
@@ -174,17 +207,7 @@ pub async fn train(a: TrainArgs) -> Result<()> {
         _ => warn!("curriculum did not stop in time"),
     }
     let r = result.context("learner")?;
-    if let Some(m) = r.last {
-        println!(
-            "{}",
-            serde_json::json!({
-                "run": plan.run, "dir": plan.run_dir, "iterations": m.iteration + 1,
-                "success_rate": m.success_rate, "mean_reward": m.mean_reward,
-                "alpha": m.alpha, "phase": m.phase, "wall_time_s": m.wall_time_s,
-            })
-        );
-    }
-    Ok(())
+    Ok((plan, r.last))
 }
 
 fn read_iteration(dir: &std::path::Path) -> u64 {

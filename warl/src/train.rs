@@ -35,6 +35,10 @@ pub struct RunParams {
     pub actors: usize,
     pub envs_per_actor: usize,
     pub threads_per_actor: usize,
+    /// Threads the learner splits each minibatch's rows over (0: one per core). Actors idle
+    /// while the learner learns, so in `warl train` the learner may use every core.
+    #[serde(default)]
+    pub learner_threads: usize,
     pub rollout_timeout_s: f64,
     /// No batch of a version at all this long after its weights went out: publish them again.
     #[serde(default = "default_republish_after_s")]
@@ -99,6 +103,12 @@ impl TrainConfig {
         }
         if r.threads_per_actor == 0 {
             bail!("run.threads_per_actor: must be at least 1");
+        }
+        if r.learner_threads > 256 {
+            bail!(
+                "run.learner_threads: must be at most 256 (0: one per core), got {}",
+                r.learner_threads
+            );
         }
         // Seconds become `Duration`s, which hold neither inf nor ~1e19 s: bounded at a day.
         for (field, v, zero_ok) in [
@@ -313,6 +323,10 @@ impl Plan {
             republish_after: Duration::from_secs_f64(self.train.run.republish_after_s),
             max_policy_lag: self.train.run.max_policy_lag,
             resume,
+            threads: match self.train.run.learner_threads {
+                0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+                n => n,
+            },
         }
     }
     pub fn curriculum_config(
