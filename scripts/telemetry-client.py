@@ -7,11 +7,14 @@
     scripts/telemetry-client.py ... --json                                   # one JSON object a line
 
 Topics (JSON, UTF-8, Zenoh encoding application/json):
-  warl/<run>/curriculum/state  CurriculumState, latched: a `get` returns the current value
-  warl/<run>/learner/stats     LearnerStats, one per learner iteration
+  warl/<run>/curriculum/state        CurriculumState, latched: a `get` returns the current value
+  warl/<run>/curriculum/wrench/json  SavedWrenchJson: W_saved with alpha and the replay scale,
+                                     latched, republished with the state
+  warl/<run>/learner/stats           LearnerStats, one per learner iteration
 
-Every message is decoded and checked against the schema of proto/src/curriculum.rs and
-proto/src/stats.rs (field names, JSON types, ranges, protocol_version). The exit status is
+Every message is decoded and checked against the schema of proto/src/curriculum.rs,
+proto/src/wrench.rs and proto/src/stats.rs (field names, JSON types, ranges,
+protocol_version). The exit status is
 0 once each topic has delivered at least --min valid messages, 1 on a schema violation,
 2 on timeout. A Zenoh JSON5 file (--zenoh-config) carries TLS or user/password settings.
 """
@@ -68,6 +71,21 @@ CURRICULUM_STATE = {
     "replay_scale": (_in(0.0, 1.0), "f32 in [0,1]"),
 }
 
+def _wrench_steps(v):
+    return isinstance(v, list) and len(v) <= 10_000 and all(
+        isinstance(w, list) and len(w) == 6 and all(_num(x) for x in w) for w in v)
+
+
+# mirrors proto/src/wrench.rs (SavedWrenchJson).
+CURRICULUM_WRENCH = {
+    "protocol_version": (lambda v: v == PROTOCOL_VERSION, f"== {PROTOCOL_VERSION}"),
+    "run": (_id, "run id"),
+    "version": (_int, "u64"),
+    "alpha": (_in(0.0, 1.0), "f32 in [0,1]"),
+    "replay_scale": (_in(0.0, 1.0), "f32 in [0,1]"),
+    "steps": (_wrench_steps, "list of [fx, fy, fz, tx, ty, tz] (finite, at most 10000)"),
+}
+
 # mirrors proto/src/stats.rs (LearnerStats).
 LEARNER_STATS = {
     "protocol_version": (lambda v: v == PROTOCOL_VERSION, f"== {PROTOCOL_VERSION}"),
@@ -96,7 +114,12 @@ LEARNER_STATS = {
     ),
 }
 
-SCHEMAS = {"curriculum/state": CURRICULUM_STATE, "learner/stats": LEARNER_STATS}
+SCHEMAS = {
+    "curriculum/state": CURRICULUM_STATE,
+    "curriculum/wrench/json": CURRICULUM_WRENCH,
+    "learner/stats": LEARNER_STATS,
+}
+LATCHED = ("curriculum/state", "curriculum/wrench/json")
 
 
 def check(topic, run, payload):
@@ -113,6 +136,9 @@ def check(topic, run, payload):
             errors.append(f"missing field {field!r} ({what})")
         elif not ok(msg[field]):
             errors.append(f"field {field!r}={msg[field]!r}: expected {what}")
+    extra = set(msg) - set(SCHEMAS[topic])
+    if topic == "curriculum/wrench/json" and extra:
+        errors.append(f"unknown fields {sorted(extra)}")
     if msg.get("run") not in (None, run):
         errors.append(f"run {msg.get('run')!r} != {run!r}")
     return msg, errors
@@ -122,6 +148,12 @@ def summary(topic, m):
     if topic == "curriculum/state":
         return (f"iteration={m['iteration']} cycle={m['cycle']} phase={m['phase']} "
                 f"alpha={m['alpha']:.3f} zeta={m['zeta']:.3f} mode={m['mode']}")
+    if topic == "curriculum/wrench/json":
+        norm = lambda v: math.sqrt(sum(x * x for x in v))
+        force = max((norm(w[:3]) for w in m["steps"]), default=0.0)
+        torque = max((norm(w[3:]) for w in m["steps"]), default=0.0)
+        return (f"version={m['version']} len={len(m['steps'])} peak_force={force:.1f}N "
+                f"peak_torque={torque:.1f}Nm alpha={m['alpha']:.3f} replay_scale={m['replay_scale']:.3f}")
     return (f"iteration={m['iteration']} reward={m['mean_reward']:.3f} "
             f"success={m['success_rate']:.2f} alpha={m['alpha']:.3f} phase={m['phase']} "
             f"steps/s={m['collect_steps_per_s']:.0f} actors={','.join(m['live_actors'])}")
@@ -138,7 +170,7 @@ def main():
     ap.add_argument("--json", action="store_true", help="print {topic, data} JSON lines")
     ap.add_argument("--topics", default=",".join(SCHEMAS),
                     help="comma-separated topics that must each deliver --min messages "
-                         "(default: curriculum/state,learner/stats)")
+                         "(default: all three)")
     a = ap.parse_args()
     wanted = [t for t in a.topics.split(",") if t]
     if not wanted or any(t not in SCHEMAS for t in wanted):
@@ -161,9 +193,10 @@ def main():
             session.declare_subscriber(keys[t], lambda s, t=t: inbox.put((t, "sub", s.payload.to_bytes())))
             for t in SCHEMAS
         ]
-        for reply in session.get(keys["curriculum/state"], timeout=5.0):
-            if reply.ok is not None:
-                inbox.put(("curriculum/state", "get", reply.ok.payload.to_bytes()))
+        for t in LATCHED:
+            for reply in session.get(keys[t], timeout=5.0):
+                if reply.ok is not None:
+                    inbox.put((t, "get", reply.ok.payload.to_bytes()))
         seen = {t: 0 for t in wanted}
         status = 2
         while True:
@@ -187,7 +220,7 @@ def main():
             if a.json:
                 print(json.dumps({"topic": topic, "via": via, "data": msg}), flush=True)
             else:
-                print(f"{topic:17} [{via}] {summary(topic, msg)}", flush=True)
+                print(f"{topic:22} [{via}] {summary(topic, msg)}", flush=True)
             if not a.follow and all(n >= a.min for n in seen.values()):
                 print(f"telemetry-client: OK, valid messages seen: {seen}", file=sys.stderr)
                 status = 0

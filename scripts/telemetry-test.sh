@@ -2,7 +2,8 @@
 # Telemetry for any Zenoh client, tested: host processes (no Docker) `warl router` on a free
 # loopback port, curriculum, one actor and a 3-iteration learner; the Python client
 # (scripts/telemetry-client.py, eclipse-zenoh) must `get` the latched curriculum state and
-# receive learner stats, each decoded and checked against the schema. Exit 0 on success.
+# W_saved (curriculum/wrench/json) and receive learner stats, each decoded and checked
+# against the schema. Exit 0 on success.
 #
 #   scripts/telemetry-test.sh                    # builds target/release/warl if needed
 #   WARL_BIN=/path/to/warl scripts/telemetry-test.sh
@@ -71,15 +72,17 @@ grep -a "telemetry-client" "$tmp/client.log" || true
 [[ $status -eq 0 ]] || fail "telemetry client exited $status"
 grep -q '^curriculum/state' "$tmp/client.out" || fail "no curriculum/state message"
 grep -q '^learner/stats' "$tmp/client.out" || fail "no learner/stats message"
+grep -q '^curriculum/wrench/json' "$tmp/client.out" || fail "no curriculum/wrench/json message"
 # The learner finishes its 3 iterations and exits 0 on its own.
 for _ in $(seq 60); do kill -0 "$learner" 2>/dev/null || break; sleep 0.5; done
 wait "$learner" || fail "learner exited $?"
 # A late joiner (the learner is gone, so nothing is published any more) still gets the
 # curriculum state: it is latched, served to a `get` by the curriculum's queryable.
 "$PYTHON" scripts/telemetry-client.py --connect "$ep" --run "$run" --timeout 20 \
-    --topics curriculum/state >"$tmp/late.out" 2>"$tmp/late.log" || fail "late client: no latched state"
+    --topics curriculum/state,curriculum/wrench/json >"$tmp/late.out" 2>"$tmp/late.log" || fail "late client: no latched state"
 cat "$tmp/late.out"
 grep -q '^curriculum/state *\[get\]' "$tmp/late.out" || fail "late client did not get the latched state"
+grep -q '^curriculum/wrench/json *\[get\]' "$tmp/late.out" || fail "late client did not get the latched W_saved"
 lines=$(wc -l <"$tmp/runs/$run/metrics.jsonl")
 [[ $lines -eq 3 ]] || fail "metrics.jsonl has $lines lines, expected 3"
-echo "telemetry-test: PASS ($(( $(date +%s) - t0 )) s; router $ep, 3 iterations, both topics decoded and valid)"
+echo "telemetry-test: PASS ($(( $(date +%s) - t0 )) s; router $ep, 3 iterations, the three topics decoded and valid)"

@@ -16,7 +16,9 @@ use std::time::Duration;
 use tracing::{info, warn};
 use warl_bus::zenoh::Session;
 use warl_bus::{Latched, Qos, TypedSubscriber, ROLE_CURRICULUM};
-use warl_proto::{keys, CurriculumState, EpisodeBatch, LearnerStats, Limits, SavedWrench};
+use warl_proto::{
+    keys, CurriculumState, EpisodeBatch, LearnerStats, Limits, SavedWrench, SavedWrenchJson,
+};
 
 use crate::{CurriculumConfig, Phase, SwitchingCurriculum};
 
@@ -98,6 +100,13 @@ pub async fn run_curriculum(
         Latched::declare(&session, keys::curriculum_state(&cfg.run)?, Qos::Telemetry).await?;
     let wrench_pub =
         Latched::declare(&session, keys::curriculum_wrench(&cfg.run)?, Qos::Bulk).await?;
+    // The same W_saved as JSON with alpha and the replay scale, for clients outside Rust.
+    let wrench_json_pub = Latched::declare(
+        &session,
+        keys::curriculum_wrench_json(&cfg.run)?,
+        Qos::Telemetry,
+    )
+    .await?;
     let episodes = TypedSubscriber::<EpisodeBatch>::declare(
         &session,
         keys::episodes_all(&cfg.run)?,
@@ -117,10 +126,20 @@ pub async fn run_curriculum(
     let mut serial_of: HashMap<u64, u64> = HashMap::new();
     let mut version = cur.iteration();
     serial_of.insert(version, cur.phase_serial());
-    let publish_state = |cur: &SwitchingCurriculum, version: u64| -> Result<String, ServiceError> {
-        Ok(state_message(&cfg.run, cur, version).to_json()?)
+    let publish_state = |cur: &SwitchingCurriculum, version: u64| -> Result<_, ServiceError> {
+        let state = state_message(&cfg.run, cur, version);
+        let wrench = SavedWrenchJson {
+            run: cfg.run.clone(),
+            version: cur.saved_wrench().version,
+            alpha: state.alpha,
+            replay_scale: state.replay_scale,
+            steps: cur.saved_wrench().steps.clone(),
+        };
+        Ok((state.to_json()?, wrench.to_json()?))
     };
-    state_pub.publish(publish_state(&cur, version)?).await?;
+    let (state_json, wrench_json) = publish_state(&cur, version)?;
+    state_pub.publish(state_json).await?;
+    wrench_json_pub.publish(wrench_json).await?;
     let mut wrench_version = cur.saved_wrench().version;
     wrench_pub
         .publish(
@@ -159,7 +178,9 @@ pub async fn run_curriculum(
                 if let Err(e) = cur.save(&path) {
                     warn!(error = %e, "curriculum state not persisted");
                 }
-                state_pub.publish(publish_state(&cur, version)?).await?;
+                let (state_json, wrench_json) = publish_state(&cur, version)?;
+                state_pub.publish(state_json).await?;
+                wrench_json_pub.publish(wrench_json).await?;
                 if cur.saved_wrench().version != wrench_version {
                     wrench_version = cur.saved_wrench().version;
                     wrench_pub.publish(SavedWrench { version: wrench_version, steps: cur.saved_wrench().steps.clone() }.encode()).await?;

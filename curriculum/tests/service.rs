@@ -10,7 +10,7 @@ use warl_curriculum::service::{run_curriculum, CurriculumServiceConfig};
 use warl_curriculum::CurriculumConfig;
 use warl_proto::{
     keys, CurriculumState, EpisodeBatch, EpisodeReport, LearnerStats, Limits, Phase, SavedWrench,
-    WrenchSequence,
+    SavedWrenchJson, WrenchSequence,
 };
 
 fn stats(iteration: u64) -> LearnerStats {
@@ -167,6 +167,33 @@ async fn service_switches_phase_and_publishes_state_and_saved_wrench() {
     let w = SavedWrench::decode(&w.payload().to_bytes(), &Limits::default()).unwrap();
     assert_eq!(w.steps.len(), 10);
     assert!((w.steps[0][0] - 20.0).abs() < 1e-4, "{:?}", w.steps[0]);
+
+    // The same W_saved as JSON for clients outside Rust, latched, with alpha and the replay
+    // scale of the state it goes with.
+    let j = warl_bus::fetch_latest(
+        &client,
+        &keys::curriculum_wrench_json("t").unwrap(),
+        Duration::from_secs(2),
+    )
+    .await
+    .unwrap()
+    .expect("JSON wrench latched");
+    let text = String::from_utf8(j.payload().to_bytes().to_vec()).unwrap();
+    let j = SavedWrenchJson::from_json(&text).unwrap();
+    assert_eq!((j.run.as_str(), j.version), ("t", w.version), "{text}");
+    assert_eq!(j.steps, w.steps);
+    assert!((j.alpha - st.alpha).abs() < 1e-6 && (j.replay_scale - st.replay_scale).abs() < 1e-6);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for field in [
+        "protocol_version",
+        "run",
+        "version",
+        "alpha",
+        "replay_scale",
+        "steps",
+    ] {
+        assert!(v.get(field).is_some(), "{field} missing in {text}");
+    }
 
     // Persistence: the state file restores the same phase and alpha.
     stop.store(true, Ordering::Relaxed);

@@ -70,6 +70,12 @@ pub fn curriculum_wrench(run: &str) -> Result<String, ProtoError> {
     prefixed(run, "curriculum/wrench")
 }
 
+/// `warl/<run>/curriculum/wrench/json`: W_saved with alpha and the replay scale as JSON
+/// (latched), for clients outside Rust.
+pub fn curriculum_wrench_json(run: &str) -> Result<String, ProtoError> {
+    prefixed(run, "curriculum/wrench/json")
+}
+
 /// `warl/<run>/learner/stats`: per-iteration learner telemetry as JSON.
 pub fn learner_stats(run: &str) -> Result<String, ProtoError> {
     prefixed(run, "learner/stats")

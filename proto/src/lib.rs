@@ -10,7 +10,7 @@
 //! - Binary (framed postcard + raw LE `f32` blocks): [`RolloutBatch`],
 //!   [`PolicyUpdate`], [`EpisodeBatch`], [`SavedWrench`] — `encode` / `decode`.
 //! - JSON (readable from any Zenoh client): [`CurriculumState`],
-//!   [`LearnerStats`] — `to_json` / `from_json`.
+//!   [`LearnerStats`], [`SavedWrenchJson`] — `to_json` / `from_json`.
 
 mod curriculum;
 mod episode;
@@ -33,7 +33,7 @@ pub use limits::Limits;
 pub use policy::PolicyUpdate;
 pub use rollout::{CollectTimes, RolloutBatch, WRENCH_DIM};
 pub use stats::LearnerStats;
-pub use wrench::SavedWrench;
+pub use wrench::{SavedWrench, SavedWrenchJson};
 
 /// Version of the wire format; carried by every message and checked on decode.
 /// 2: rollout batches carry the behaviour means (`joint_mean`, `wrench_mean`) and the

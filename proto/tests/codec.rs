@@ -645,3 +645,51 @@ fn learner_stats_json() {
         Err(ProtoError::TooLarge { .. })
     ));
 }
+
+#[test]
+fn saved_wrench_json_round_trip_and_checks() {
+    let w = SavedWrenchJson {
+        run: "run1".into(),
+        version: 7,
+        alpha: 0.64,
+        replay_scale: 0.9,
+        steps: vec![
+            [3.0, 0.0, 4.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, -12.0, 2.0, 0.0, 0.0],
+        ],
+    };
+    let json = w.to_json().unwrap();
+    assert!(json.contains("\"protocol_version\":2"), "{json}");
+    assert!(
+        json.contains("\"steps\":[[3.0,0.0,4.0,0.0,1.0,0.0],"),
+        "{json}"
+    );
+    assert_eq!(SavedWrenchJson::from_json(&json).unwrap(), w);
+    assert_eq!(w.peaks(), (12.0, 2.0));
+    let mut bad = w.clone();
+    bad.steps[1][2] = f32::NAN;
+    assert!(matches!(
+        bad.to_json(),
+        Err(ProtoError::NonFinite { field: "steps", .. })
+    ));
+    let mut bad = w.clone();
+    bad.alpha = 2.0;
+    assert!(matches!(
+        bad.to_json(),
+        Err(ProtoError::Invalid { field: "alpha", .. })
+    ));
+    for garbage in [
+        json.replace("\"version\":7", "\"version\":-1"),
+        json.replace("\"run\":\"run1\"", "\"run\":\"a/b\""),
+        json.replace("[0.0,0.0,-12.0,2.0,0.0,0.0]", "[0.0,0.0,-12.0]"),
+        json.replace("\"protocol_version\":2", "\"protocol_version\":1"),
+        "{}".to_string(),
+        "not json".to_string(),
+    ] {
+        assert!(SavedWrenchJson::from_json(&garbage).is_err(), "{garbage}");
+    }
+    assert_eq!(
+        keys::curriculum_wrench_json("r1").unwrap(),
+        "warl/r1/curriculum/wrench/json"
+    );
+}

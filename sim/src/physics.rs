@@ -475,6 +475,19 @@ impl RobotWorld {
         &self.world.bodies[self.handles.torso]
     }
 
+    /// Number of feet touching the terrain (0: the robot is in the air).
+    pub fn foot_contacts(&self) -> u32 {
+        let np = &self.world.narrow_phase;
+        self.handles
+            .foot_colliders
+            .iter()
+            .filter(|c| {
+                np.contact_pairs_with(**c)
+                    .any(|p| p.has_any_active_contact())
+            })
+            .count() as u32
+    }
+
     /// Number of non-foot robot colliders touching the terrain (N_contact of Tables II-III).
     pub fn link_contacts(&self) -> u32 {
         let np = &self.world.narrow_phase;

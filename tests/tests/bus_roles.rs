@@ -124,6 +124,16 @@ async fn roles_as_tasks_over_a_loopback_router() {
     let mid = late_state(&bus).await;
     assert_eq!(mid.run, RUN);
     assert!(mid.iteration <= 3, "{mid:?}");
+    // A client publishing garbage on both wrench topics: the actor rejects the binary one
+    // (it never reads the JSON one) and goes on collecting.
+    for key in [
+        keys::curriculum_wrench(RUN).unwrap(),
+        keys::curriculum_wrench_json(RUN).unwrap(),
+    ] {
+        warl_bus::publish_bulk(&observer, &key, b"WRLW garbage".to_vec())
+            .await
+            .unwrap();
+    }
 
     let report = tokio::time::timeout(Duration::from_secs(40), learner_task)
         .await
@@ -223,7 +233,11 @@ async fn roles_as_tasks_over_a_loopback_router() {
         .unwrap()
         .expect("actor ok");
     assert!(a.iterations >= 3, "{a:?}");
-    assert_eq!(a.rejected_messages, 0);
+    // The garbage is counted, unless a real W_saved update replaced it in the actor's
+    // one-slot queue before it was read (none happens in three reach iterations).
+    if late.saved_wrench_version == 0 {
+        assert_eq!(a.rejected_messages, 1, "{a:?}");
+    }
     let c = tokio::time::timeout(Duration::from_secs(15), cur_task)
         .await
         .expect("curriculum stops")

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use warl_learner::service::CheckpointMeta;
 use warl_learner::{ActorCritic, ObsNormalizer};
 use warl_sim::task::COMMAND_DIM;
@@ -50,6 +50,35 @@ pub struct EvalArgs {
     pub reset_velocity_noise: Option<f32>,
     #[arg(long)]
     pub json: bool,
+    /// Write the first episode of robot 0 to this JSON-lines file, one line per policy step
+    /// ([`TraceStep`]): joint targets, applied wrench, base height, contact phase (the
+    /// paper's Fig. 4; draw it with `warl plot --trace FILE`). Teacher checkpoints only.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+}
+
+/// One policy step of a traced episode (`warl eval --trace`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// Policy step within the episode, and its time (s).
+    pub step: u32,
+    pub time_s: f32,
+    /// The joint targets q_ref of eq. (2) chosen at this step (rad, the robot's joint order).
+    pub joint_targets: Vec<f32>,
+    /// The policy's joint actions a_j before eq. (2)'s scaling.
+    pub joint_actions: Vec<f32>,
+    /// Body-frame force (N) and torque (N m) applied during this step, after alpha (or the
+    /// replay scale).
+    pub force_n: [f32; 3],
+    pub torque_nm: [f32; 3],
+    /// Torso height above the world floor at the start of the step (m).
+    pub base_height_m: f32,
+    /// Feet touching the terrain at the start of the step, and the phase they say:
+    /// `stance` (some) or `flight` (none).
+    pub feet_in_contact: u32,
+    pub phase: String,
+    /// Where the wrench came from: `none`, `policy` (alpha) or `replay` (scale).
+    pub wrench_source: String,
 }
 
 #[derive(Serialize)]
@@ -231,7 +260,9 @@ fn teacher_episodes(
     let mut reports = Vec::new();
     let mut obs = vec![0.0f32; n * env.obs_dim()];
     let mut actions = vec![0.0f32; n * ad];
-    while reports.len() < a.episodes {
+    let mut trace: Option<Vec<TraceStep>> = a.trace.as_ref().map(|_| Vec::new());
+    let mut tracing_done = false;
+    while reports.len() < a.episodes || (trace.is_some() && !tracing_done) {
         obs.copy_from_slice(env.observations());
         norm.normalize(&mut obs)?;
         let (joint, wrench) = if a.stochastic {
@@ -247,10 +278,55 @@ fn teacher_episodes(
                 row[nj..].copy_from_slice(&w[i * WRENCH_ACTION_DIM..(i + 1) * WRENCH_ACTION_DIM]);
             }
         }
+        if let (Some(t), false) = (trace.as_mut(), tracing_done) {
+            t.push(trace_step(&env, &actions[..ad]));
+        }
         let out = env.step(&actions)?;
+        tracing_done |= out.episodes.iter().any(|e| e.env == 0);
         reports.extend(out.episodes.iter().cloned());
     }
+    if let (Some(path), Some(t)) = (&a.trace, &trace) {
+        let mut text = String::new();
+        for s in t {
+            text.push_str(&serde_json::to_string(s)?);
+            text.push('\n');
+        }
+        std::fs::write(path, text)
+            .with_context(|| format!("--trace: writing {}", path.display()))?;
+    }
     Ok((reports, meta.iteration, None))
+}
+
+/// Robot 0's step about to be taken with `action` (its row of the action batch).
+fn trace_step(env: &VecEnv, action: &[f32]) -> TraceStep {
+    let spec = &env.spec;
+    let e = &env.envs()[0];
+    let nj = env.num_joints();
+    let mut q_ref = vec![0.0f32; nj];
+    spec.joint_targets(&action[..nj], spec.cfg.sim.lambda_joint, &mut q_ref);
+    let wrench_action = (action.len() > nj).then(|| &action[nj..]);
+    let w = e
+        .wrench_for(spec, env.wrench_source(), wrench_action)
+        .to_array();
+    let feet = e.rw.foot_contacts();
+    let step = e.episode_step();
+    TraceStep {
+        step,
+        time_s: step as f32 * spec.cfg.sim.policy_dt(),
+        joint_targets: q_ref,
+        joint_actions: action[..nj].to_vec(),
+        force_n: [w[0], w[1], w[2]],
+        torque_nm: [w[3], w[4], w[5]],
+        base_height_m: e.rw.torso().translation().z,
+        feet_in_contact: feet,
+        phase: if feet > 0 { "stance" } else { "flight" }.into(),
+        wrench_source: match env.wrench_source() {
+            WrenchSource::None => "none",
+            WrenchSource::Policy { .. } => "policy",
+            WrenchSource::Replay { .. } => "replay",
+        }
+        .into(),
+    }
 }
 
 /// Episodes of a `warl distill` student, pi_s(a | o_prop history): no wrench, mean action.
@@ -326,6 +402,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let noise = cfg.task.reset_velocity_noise_m_s;
     let (mut reports, iteration, distill_iterations) = if crate::distill::is_student(&a.checkpoint)
     {
+        anyhow::ensure!(
+            a.trace.is_none(),
+            "--trace: only for a training checkpoint (a student has no wrench to trace)"
+        );
         student_episodes(&a, cfg)?
     } else {
         teacher_episodes(&a, cfg)?

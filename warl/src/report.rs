@@ -1,6 +1,6 @@
 //! `warl plot` (PNG learning curves from metrics.jsonl) and `warl watch` (live telemetry).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -13,12 +13,18 @@ use crate::train::BusArgs;
 #[derive(Args)]
 pub struct PlotArgs {
     /// Run directory (holding metrics.jsonl), or a run name under --runs-dir.
-    pub run: PathBuf,
+    #[arg(required_unless_present = "trace")]
+    pub run: Option<PathBuf>,
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
-    /// Output directory (default: the run directory).
+    /// Output directory (default: the run directory); with --trace, the PNG file (default:
+    /// the trace's path with `.png`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Draw a `warl eval --trace` file instead: the applied wrench and the joint targets
+    /// over the episode (the paper's Fig. 4).
+    #[arg(long, conflicts_with = "run")]
+    pub trace: Option<PathBuf>,
 }
 
 pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
@@ -46,10 +52,14 @@ pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
 }
 
 pub fn plot(a: PlotArgs) -> Result<()> {
-    let dir = if a.run.join("metrics.jsonl").exists() {
-        a.run.clone()
+    if let Some(trace) = &a.trace {
+        return plot_trace(trace, a.out.as_deref());
+    }
+    let run = a.run.clone().context("RUN: a run directory or name")?;
+    let dir = if run.join("metrics.jsonl").exists() {
+        run.clone()
     } else {
-        a.runs_dir.join(&a.run)
+        a.runs_dir.join(&run)
     };
     let m = read_metrics(&dir)?;
     anyhow::ensure!(
@@ -159,13 +169,154 @@ pub fn plot(a: PlotArgs) -> Result<()> {
             false,
         )],
     )?;
+    let saved_png = plot_saved_wrench(&dir, &out)?;
     let summary_json = out.join("summary.json");
     let summary = summarize(&m, SMOOTH);
     std::fs::write(&summary_json, serde_json::to_vec_pretty(&summary)?)
         .with_context(|| format!("writing {}", summary_json.display()))?;
     println!(
         "{}",
-        serde_json::json!({"learning": learning, "reward_terms": terms_png, "success_alpha": fig6, "summary": summary_json, "iterations": m.len()})
+        serde_json::json!({"learning": learning, "reward_terms": terms_png, "success_alpha": fig6, "saved_wrench": saved_png, "summary": summary_json, "iterations": m.len()})
+    );
+    Ok(())
+}
+
+/// `saved_wrench.png`: the last W_saved of the run (its curriculum.json), force and torque
+/// norms over the episode, beside success_alpha.png. None when the run has none.
+fn plot_saved_wrench(dir: &Path, out: &Path) -> Result<Option<PathBuf>> {
+    let path = warl_curriculum::service::state_path(dir);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let cur = warl_curriculum::SwitchingCurriculum::load(&path)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let w = cur.saved_wrench();
+    if w.steps.is_empty() {
+        return Ok(None);
+    }
+    let norm = |v: &[f32]| v.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+    let series = |label: &str, f: &dyn Fn(&[f32; 6]) -> f64| Series {
+        label: label.into(),
+        points: w
+            .steps
+            .iter()
+            .enumerate()
+            .map(|(t, s)| (t as f64, f(s)))
+            .collect(),
+    };
+    let png = out.join("saved_wrench.png");
+    grid(
+        &png,
+        1,
+        &[(
+            format!(
+                "W_saved (version {}, alpha {:.4}, {})",
+                w.version,
+                cur.alpha(),
+                cur.phase().as_str()
+            ),
+            "policy step",
+            "",
+            vec![
+                series("|force| (N)", &|s| norm(&s[..3])),
+                series("|torque| (N m) x 10", &|s| 10.0 * norm(&s[3..])),
+            ],
+            true,
+            false,
+        )],
+    )?;
+    Ok(Some(png))
+}
+
+/// `warl plot --trace`: Fig. 4 of the paper from a `warl eval --trace` file: the applied
+/// wrench (force, torque; body frame) and the joint targets over the episode, with the base
+/// height and the flight phases.
+fn plot_trace(trace: &Path, out: Option<&Path>) -> Result<()> {
+    let text = std::fs::read_to_string(trace)
+        .with_context(|| format!("--trace: reading {}", trace.display()))?;
+    let steps: Vec<crate::eval::TraceStep> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .with_context(|| format!("--trace: {} line {}", trace.display(), i + 1))
+        })
+        .collect::<Result<_>>()?;
+    anyhow::ensure!(
+        !steps.is_empty(),
+        "--trace: {} holds no steps",
+        trace.display()
+    );
+    let png = out
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| trace.with_extension("png"));
+    let series = |label: String, f: &dyn Fn(&crate::eval::TraceStep) -> f64| Series {
+        label,
+        points: steps.iter().map(|s| (s.time_s as f64, f(s))).collect(),
+    };
+    let axes = ["x", "y", "z"];
+    let force: Vec<Series> = (0..3)
+        .map(|k| series(format!("f{}", axes[k]), &|s| s.force_n[k] as f64))
+        .collect();
+    let torque: Vec<Series> = (0..3)
+        .map(|k| series(format!("t{}", axes[k]), &|s| s.torque_nm[k] as f64))
+        .collect();
+    let nj = steps[0].joint_targets.len();
+    let joints: Vec<Series> = (0..nj)
+        .map(|j| {
+            series(format!("q{j}"), &|s| {
+                s.joint_targets.get(j).copied().unwrap_or(f32::NAN) as f64
+            })
+        })
+        .collect();
+    let height = vec![
+        series("base height (m)".into(), &|s| s.base_height_m as f64),
+        series("in flight (1)".into(), &|s| {
+            f64::from(s.feet_in_contact == 0)
+        }),
+    ];
+    grid(
+        &png,
+        2,
+        &[
+            (
+                format!("Applied force, body frame ({})", steps[0].wrench_source),
+                "time (s)",
+                "N",
+                force,
+                true,
+                false,
+            ),
+            (
+                "Applied torque, body frame".into(),
+                "time (s)",
+                "N m",
+                torque,
+                true,
+                false,
+            ),
+            (
+                "Joint targets q_ref".into(),
+                "time (s)",
+                "rad",
+                joints,
+                false,
+                false,
+            ),
+            (
+                "Base height and flight".into(),
+                "time (s)",
+                "",
+                height,
+                true,
+                false,
+            ),
+        ],
+    )?;
+    println!(
+        "{}",
+        serde_json::json!({"trace": trace, "png": png, "steps": steps.len()})
     );
     Ok(())
 }
@@ -322,9 +473,32 @@ pub async fn watch(a: WatchArgs) -> Result<()> {
         .declare_subscriber(warl_proto::keys::learner_stats(&a.run)?)
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
-    let mut n = 0u64;
+    let mut wrench = warl_bus::subscribe_with_latest(
+        &s,
+        warl_proto::keys::curriculum_wrench_json(&a.run)?,
+        16,
+        Duration::from_secs(2),
+    )
+    .await?;
+    let (mut n, mut wrench_version, mut rejected) = (0u64, None, 0u64);
     loop {
         tokio::select! {
+            x = wrench.recv() => {
+                let Some(x) = x else { break };
+                match warl_proto::SavedWrenchJson::from_json(x.payload().to_bytes()) {
+                    // W_saved is republished every iteration: shown when it changes.
+                    Ok(w) if wrench_version == Some(w.version) => continue,
+                    Ok(w) => {
+                        wrench_version = Some(w.version);
+                        println!("{}", wrench_line(&w));
+                    }
+                    Err(e) => {
+                        rejected += 1;
+                        tracing::warn!(error = %e, rejected, "rejected curriculum/wrench/json message");
+                        continue;
+                    }
+                }
+            }
             x = state.recv() => {
                 let Some(x) = x else { break };
                 println!("{{\"topic\":\"curriculum/state\",\"data\":{}}}", String::from_utf8_lossy(&x.payload().to_bytes()));
@@ -340,6 +514,20 @@ pub async fn watch(a: WatchArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `warl watch`'s line for a new W_saved: its version, length and peaks, not every step.
+fn wrench_line(w: &warl_proto::SavedWrenchJson) -> String {
+    let (force, torque) = w.peaks();
+    serde_json::json!({
+        "topic": "curriculum/wrench",
+        "data": {
+            "run": w.run, "version": w.version, "len": w.steps.len(),
+            "peak_force_n": force, "peak_torque_nm": torque,
+            "alpha": w.alpha, "replay_scale": w.replay_scale,
+        }
+    })
+    .to_string()
 }
 
 /// Success rate over the last `window` iterations, weighted by their episode counts (an

@@ -158,6 +158,76 @@ fn train_then_eval_and_plot() {
         r.stderr
     );
 
+    // Fig. 4: --trace writes robot 0's first episode, one line per policy step (reach: 4 s
+    // at 50 Hz); `plot --trace` draws it; the eval's own figures are unchanged by tracing.
+    let trace = tmp.join("trace.jsonl");
+    let r = eval_with(
+        &dir,
+        &["--alpha", "0.5", "--trace", &trace.display().to_string()],
+    );
+    assert!(r.status.success(), "eval --trace failed:\n{}", r.stderr);
+    let traced: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    let r = eval_with(&dir, &["--alpha", "0.5"]);
+    let untraced: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(traced, untraced, "tracing changes nothing the eval reports");
+    let steps: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // One line per policy step of the episode: 200 at 50 Hz unless it ended early.
+    assert!(
+        !steps.is_empty() && steps.len() <= 200,
+        "{} lines",
+        steps.len()
+    );
+    for (i, s) in steps.iter().enumerate() {
+        assert_eq!(s["step"].as_u64(), Some(i as u64), "{s}");
+        assert_eq!(s["joint_targets"].as_array().unwrap().len(), 12, "{s}");
+        assert_eq!(s["wrench_source"], "policy", "{s}");
+        let f = s["force_n"].as_array().unwrap();
+        let norm = f
+            .iter()
+            .map(|x| x.as_f64().unwrap().powi(2))
+            .sum::<f64>()
+            .sqrt();
+        // eq. (6): |f| <= alpha f_max per axis (Go2: 1000 N), so well under sqrt(3) x 500 N.
+        assert!(norm <= 0.5 * 1000.0 * 3f64.sqrt() + 1e-3, "{s}");
+        assert!(
+            ["stance", "flight"].contains(&s["phase"].as_str().unwrap()),
+            "{s}"
+        );
+    }
+    assert!(steps
+        .iter()
+        .any(|s| s["force_n"] != serde_json::json!([0.0, 0.0, 0.0])));
+    let png = tmp.join("fig4.png");
+    let r = warl(
+        &args(&[
+            "plot",
+            "--trace",
+            &trace.display().to_string(),
+            "--out",
+            &png.display().to_string(),
+        ]),
+        tmp.path(),
+        Duration::from_secs(30),
+    );
+    assert!(r.status.success(), "plot --trace failed:\n{}", r.stderr);
+    assert_eq!(&std::fs::read(&png).unwrap()[..8], b"\x89PNG\r\n\x1a\n");
+    std::fs::write(&trace, "{\"step\": 0}\n").unwrap();
+    let r = warl(
+        &args(&["plot", "--trace", &trace.display().to_string()]),
+        tmp.path(),
+        Duration::from_secs(30),
+    );
+    assert!(
+        !r.status.success() && r.stderr.contains("--trace"),
+        "{}",
+        r.stderr
+    );
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+
     let r = warl(&args(&["plot", &dir]), tmp.path(), Duration::from_secs(30));
     assert!(r.status.success(), "plot failed:\n{}", r.stderr);
     eprintln!("plot: {:?}", r.wall);
