@@ -70,6 +70,25 @@ pub struct BusConfig {
     pub multicast_scouting: bool,
 }
 
+/// The `mode` a Zenoh JSON5 config file sets, if any: a role given only `--zenoh-config`
+/// keeps it (a client file of a secured cluster must not be opened as a peer).
+pub fn file_mode(path: &std::path::Path) -> Result<Option<Mode>> {
+    let config = Config::from_file(path).map_err(|e| BusError::Config {
+        key: format!("<file {}>", path.display()),
+        reason: e.to_string(),
+    })?;
+    let Ok(json) = config.get_json("mode") else {
+        return Ok(None);
+    };
+    match serde_json::from_str::<Option<String>>(&json) {
+        Ok(Some(m)) => m.parse().map(Some).map_err(|reason| BusError::Config {
+            key: format!("<file {}> mode", path.display()),
+            reason,
+        }),
+        _ => Ok(None),
+    }
+}
+
 impl BusConfig {
     /// A client of the router(s) at `connect`.
     pub fn client(connect: impl IntoIterator<Item = impl Into<String>>) -> Self {

@@ -17,7 +17,7 @@ pub mod live;
 pub mod publish;
 pub mod subscriber;
 
-pub use config::{locators, open, router, BusConfig, Mode};
+pub use config::{file_mode, locators, open, router, BusConfig, Mode};
 pub use decode::Decode;
 pub use error::{BusError, Result};
 pub use latched::{

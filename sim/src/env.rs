@@ -184,8 +184,9 @@ pub struct Env {
     /// The first episode after a staggered start is shorter than the others: it is not
     /// reported (its outcome says nothing about the policy).
     warmup: bool,
-    /// Time spent in [`Env::simulate`] and in the rest of [`Env::step`] since the last
-    /// [`VecEnv::take_times`] (telemetry: where a collection's time goes).
+    /// Time spent in [`Env::simulate`] and in the rest of [`Env::step`] (when stepped by a
+    /// [`VecEnv`]) since the last [`VecEnv::take_times`] (telemetry: where a collection's
+    /// time goes).
     physics_time: Duration,
     task_time: Duration,
 }
@@ -361,36 +362,6 @@ impl Env {
     /// that ended by time-out (for the critic's bootstrap), left untouched otherwise.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
-        &mut self,
-        spec: &EnvSpec,
-        joint_action: &[f32],
-        wrench_action: Option<&[f32]>,
-        source: &WrenchSource,
-        w_cur: f32,
-        wrench_penalty: bool,
-        terms: &mut [f32],
-        obs: &mut [f32],
-        final_obs: &mut [f32],
-    ) -> EnvStep {
-        let (t0, physics0) = (Instant::now(), self.physics_time);
-        let out = self.step_untimed(
-            spec,
-            joint_action,
-            wrench_action,
-            source,
-            w_cur,
-            wrench_penalty,
-            terms,
-            obs,
-            final_obs,
-        );
-        let physics = self.physics_time - physics0;
-        self.task_time += t0.elapsed().saturating_sub(physics);
-        out
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn step_untimed(
         &mut self,
         spec: &EnvSpec,
         joint_action: &[f32],
@@ -738,7 +709,11 @@ impl VecEnv {
                 .zip(b.final_obs.par_chunks_mut(od))
                 .map(|((((e, a), t), o), fo)| {
                     let (aj, aw) = a.split_at(nj);
-                    e.step(spec, aj, wa.then_some(aw), source, w_cur, penalty, t, o, fo)
+                    let (t0, physics0) = (Instant::now(), e.physics_time);
+                    let r = e.step(spec, aj, wa.then_some(aw), source, w_cur, penalty, t, o, fo);
+                    let physics = e.physics_time - physics0;
+                    e.task_time += t0.elapsed().saturating_sub(physics);
+                    r
                 })
                 .collect()
         });

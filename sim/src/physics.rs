@@ -477,22 +477,17 @@ impl RobotWorld {
 
     /// Number of feet touching the terrain (0: the robot is in the air).
     pub fn foot_contacts(&self) -> u32 {
-        let np = &self.world.narrow_phase;
-        self.handles
-            .foot_colliders
-            .iter()
-            .filter(|c| {
-                np.contact_pairs_with(**c)
-                    .any(|p| p.has_any_active_contact())
-            })
-            .count() as u32
+        self.touching(&self.handles.foot_colliders)
     }
 
     /// Number of non-foot robot colliders touching the terrain (N_contact of Tables II-III).
     pub fn link_contacts(&self) -> u32 {
+        self.touching(&self.handles.link_colliders)
+    }
+
+    fn touching(&self, colliders: &[ColliderHandle]) -> u32 {
         let np = &self.world.narrow_phase;
-        self.handles
-            .link_colliders
+        colliders
             .iter()
             .filter(|c| {
                 np.contact_pairs_with(**c)

@@ -153,7 +153,8 @@ pub struct BusArgs {
     /// A Zenoh JSON5 config file (TLS, authentication, access control...).
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
-    /// Zenoh mode: client (default when --connect is given), peer, or router.
+    /// Zenoh mode: client (default when --connect is given), peer, or router; without
+    /// either flag, the --zenoh-config file's mode (else peer).
     /// (Not `--mode`: the roles also take the run's `--mode`, the curriculum mode.)
     #[arg(long = "zenoh-mode")]
     pub zenoh_mode: Option<String>,
@@ -166,7 +167,14 @@ impl BusArgs {
                 .parse()
                 .map_err(|e: String| anyhow::anyhow!("--zenoh-mode: {e}"))?,
             None if !self.connect.is_empty() => warl_bus::Mode::Client,
-            None => warl_bus::Mode::Peer,
+            // A config file's own mode holds unless a flag says otherwise (its endpoints
+            // too: BusConfig sets endpoints only from non-empty flags).
+            None => match &self.zenoh_config {
+                Some(p) => warl_bus::file_mode(p)
+                    .map_err(|e| anyhow::anyhow!("--zenoh-config: {e}"))?
+                    .unwrap_or(warl_bus::Mode::Peer),
+                None => warl_bus::Mode::Peer,
+            },
         };
         Ok(BusConfig {
             mode,
@@ -430,6 +438,102 @@ mod tests {
 
     /// `[distill]` may be absent from a config (serde fills it from code): the embedded
     /// default file and the code must then agree, or the two would drift silently.
+    fn bus_args(file: Option<&Path>, connect: &[&str], mode: Option<&str>) -> BusArgs {
+        BusArgs {
+            connect: connect.iter().map(|s| s.to_string()).collect(),
+            listen: vec![],
+            zenoh_config: file.map(Path::to_path_buf),
+            zenoh_mode: mode.map(str::to_string),
+        }
+    }
+
+    /// `--zenoh-config FILE` alone: the file's mode and endpoints hold (every role builds
+    /// its session from these flags); a flag still overrides the file.
+    #[test]
+    fn a_config_file_alone_keeps_its_mode_and_endpoints() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("client.json5");
+        std::fs::write(
+            &f,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7999"] } }"#,
+        )
+        .unwrap();
+        let c = bus_args(Some(&f), &[], None).config().unwrap();
+        assert_eq!(c.mode, warl_bus::Mode::Client);
+        let z = c.to_zenoh_config().unwrap();
+        assert_eq!(z.get_json("mode").unwrap(), "\"client\"");
+        assert!(z
+            .get_json("connect/endpoints")
+            .unwrap()
+            .contains("tcp/127.0.0.1:7999"));
+        let c = bus_args(Some(&f), &[], Some("peer")).config().unwrap();
+        assert_eq!(
+            c.mode,
+            warl_bus::Mode::Peer,
+            "--zenoh-mode overrides the file"
+        );
+        let c = bus_args(Some(&f), &["tcp/127.0.0.1:7000"], None)
+            .config()
+            .unwrap();
+        let z = c.to_zenoh_config().unwrap();
+        assert!(
+            z.get_json("connect/endpoints").unwrap().contains("7000"),
+            "--connect overrides"
+        );
+        // No mode in the file: peer, as without a file; a bad mode names the flag.
+        let g = dir.path().join("empty.json5");
+        std::fs::write(&g, "{}").unwrap();
+        assert_eq!(
+            bus_args(Some(&g), &[], None).config().unwrap().mode,
+            warl_bus::Mode::Peer
+        );
+        std::fs::write(&g, r#"{ mode: "hub" }"#).unwrap();
+        let e = bus_args(Some(&g), &[], None).config().unwrap_err();
+        assert!(format!("{e:#}").contains("--zenoh-config"), "{e:#}");
+    }
+
+    /// The same over real Zenoh: a role whose only bus flag is a client file reaches the
+    /// router the file names (it used to open as a peer with no endpoint and wait forever).
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_client_from_a_file_alone_reaches_its_router() {
+        let router = warl_bus::router(&["tcp/127.0.0.1:0".to_string()])
+            .await
+            .unwrap();
+        let ep = warl_bus::locators(&router).await[0].clone();
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("client.json5");
+        std::fs::write(
+            &f,
+            format!(r#"{{ mode: "client", connect: {{ endpoints: ["{ep}"] }} }}"#),
+        )
+        .unwrap();
+        let cfg = bus_args(Some(&f), &[], None).config().unwrap();
+        let s = tokio::time::timeout(Duration::from_secs(10), warl_bus::open(&cfg))
+            .await
+            .expect("a client of the file's router opens")
+            .unwrap();
+        let sub = router.declare_subscriber("warl/file/test").await.unwrap();
+        let mut got = None;
+        for _ in 0..50 {
+            warl_bus::publish_telemetry(&s, "warl/file/test", "hello".to_string())
+                .await
+                .unwrap();
+            if let Ok(Ok(x)) =
+                tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await
+            {
+                got = Some(x.payload().to_bytes().to_vec());
+                break;
+            }
+        }
+        assert_eq!(
+            got.as_deref(),
+            Some(&b"hello"[..]),
+            "the router got the client's message"
+        );
+        let _ = s.close().await;
+        let _ = router.close().await;
+    }
+
     #[test]
     fn embedded_distill_section_equals_the_code_defaults() {
         let t = TrainConfig::load(None).unwrap();
