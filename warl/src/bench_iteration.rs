@@ -164,6 +164,9 @@ pub async fn run(a: BenchIterationArgs) -> Result<()> {
                     "wait_slowest_actor_s": t.get("slowest_actor_s"),
                     "decode_s": t.get("decode_s"),
                     "actor": {
+                        // Spans the learner's update of the previous version: on-policy
+                        // PPO collects only once the new weights exist.
+                        "wait_policy_s": t.get("actor.policy_wait_s"),
                         "policy_load_s": t.get("actor.policy_load_s"),
                         "wait_curriculum_s": t.get("actor.curriculum_wait_s"),
                         "collect_s": t.get("actor.collect_s"),
