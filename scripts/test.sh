@@ -6,3 +6,6 @@ cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release -- -D warnings
 cargo test --workspace --release
+# Telemetry for any Zenoh client, over real processes and a Python subscriber (PyPI's
+# eclipse-zenoh, installed once into target/telemetry-venv): the three JSON topics.
+WARL_BIN=$PWD/target/release/warl bash scripts/telemetry-test.sh
