@@ -7,7 +7,7 @@
 //! Observations arrive raw; they are normalised with the statistics shipped with v (so the
 //! behaviour log-probs match), and only then are the statistics updated for v + 1.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -511,6 +511,11 @@ pub async fn run_learner(
     // Consecutive iterations whose update failed and was undone, and the attempt number the
     // version is published with next (actors act again on a higher attempt only).
     let (mut failed_updates, mut next_attempt) = (0u32, 0u32);
+    // The policy version of the last batch each actor contributed to a completed update. A
+    // batch of that version or older is a duplicate (an actor that collected a republished
+    // version a second time): taking it under `max_policy_lag` would leave the run collecting
+    // one version behind for good (seen after a long pause on LedgeJump).
+    let mut used_version: HashMap<String, u64> = HashMap::new();
 
     while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
         let version = iteration;
@@ -581,7 +586,11 @@ pub async fn run_learner(
                 warn!(actor = %b.actor_id, batch_version = b.policy_version, version, "dropped rollout batch");
                 continue;
             }
-            if batches.iter().any(|x| x.actor_id == b.actor_id) {
+            if batches.iter().any(|x| x.actor_id == b.actor_id)
+                || used_version
+                    .get(&b.actor_id)
+                    .is_some_and(|&v| b.policy_version <= v)
+            {
                 dropped += 1;
                 continue;
             }
@@ -650,6 +659,9 @@ pub async fn run_learner(
             }
         };
         (failed_updates, next_attempt) = (0, 0);
+        for b in &batches {
+            used_version.insert(b.actor_id.clone(), b.policy_version);
+        }
         let learn_time = t1.elapsed().as_secs_f64();
 
         // Metrics.
