@@ -88,7 +88,7 @@ pub async fn run(a: BenchIterationArgs) -> Result<()> {
         no_progress: true,
     };
     let (plan, _) = crate::roles::train_run(train).await?;
-    let metrics = read_metrics(&plan.run_dir.join("metrics.jsonl"))?;
+    let metrics = crate::report::read_metrics(&plan.run_dir)?;
     let measured: Vec<&IterationMetrics> = metrics
         .iter()
         .filter(|m| m.iteration >= start + a.warmup)
@@ -250,15 +250,6 @@ fn copy_run(from: &Path, to: &Path) -> Result<u64> {
             .with_context(|| format!("--from: copying {}", cur.display()))?;
     }
     Ok(meta.iteration)
-}
-
-fn read_metrics(path: &Path) -> Result<Vec<IterationMetrics>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect())
 }
 
 fn median(xs: impl Iterator<Item = f64>) -> f64 {
