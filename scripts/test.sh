@@ -9,3 +9,9 @@ cargo test --workspace --release
 # Telemetry for any Zenoh client, over real processes and a Python subscriber (PyPI's
 # eclipse-zenoh, installed once into target/telemetry-venv): the three JSON topics.
 WARL_BIN=$PWD/target/release/warl bash scripts/telemetry-test.sh
+# An exported policy in a second ONNX runtime (PyPI's onnxruntime, pinned, installed once into
+# target/onnx-venv): the committed HurdleJump student and joint policy against warl's forward.
+WARL_BIN=$PWD/target/release/warl bash scripts/onnx-check.sh
+# sim2sim: MuJoCo (PyPI, pinned, target/sim2sim-venv) against rapier on open-loop scripts, and
+# the exported student running in MuJoCo.
+WARL_BIN=$PWD/target/release/warl bash scripts/sim2sim-test.sh

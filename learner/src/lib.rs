@@ -43,6 +43,7 @@ pub use bench::{bench_ppo_step, bench_ppo_step_with, BenchConfig, BenchReport};
 pub use config::{PolicyConfig, PpoConfig, Schedule};
 pub use error::{LearnerError, Result};
 pub use gae::{compute_gae, GaeInputs, GaeOutput};
+pub use mlp::DenseLayer;
 pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
 pub use normalizer::{NormalizerState, ObsNormalizer};
 pub use ppo::{

@@ -35,6 +35,16 @@ pub(crate) struct Mlp {
     pub layers: Vec<Layer>,
 }
 
+/// One affine layer's values, for writing the network elsewhere (ONNX export): `y = x W^T + b`,
+/// `weight` row-major `[out_dim, in_dim]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseLayer {
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub in_dim: usize,
+    pub out_dim: usize,
+}
+
 /// Inputs of every layer, saved by [`Mlp::forward_train`].
 #[derive(Debug)]
 pub(crate) struct MlpTape {
@@ -166,6 +176,22 @@ impl Mlp {
             }
         }
         Ok(grads.into_iter().flatten().collect())
+    }
+
+    /// Every layer's values, input first; ELU follows each but the last.
+    pub fn dense_layers(&self) -> Result<Vec<DenseLayer>> {
+        self.layers
+            .iter()
+            .map(|l| {
+                let (out_dim, in_dim) = l.weight.dims2()?;
+                Ok(DenseLayer {
+                    weight: l.weight.as_tensor().flatten_all()?.to_vec1()?,
+                    bias: l.bias.as_tensor().to_vec1()?,
+                    in_dim,
+                    out_dim,
+                })
+            })
+            .collect()
     }
 
     /// All parameters in a stable order: `(suffix, var)` with suffix `"{i}.weight"` / `"{i}.bias"`.

@@ -201,6 +201,11 @@ impl ActorCritic {
         v
     }
 
+    /// pi_j's layers (obs -> joint action means), for export: ELU after each but the last.
+    pub fn joint_policy_layers(&self) -> Result<Vec<crate::mlp::DenseLayer>> {
+        self.pi_j.dense_layers()
+    }
+
     /// Current joint log-std `[num_joints]`.
     pub fn joint_log_std(&self) -> Result<Vec<f32>> {
         Ok(self.joint_log_std.as_tensor().to_vec1()?)

@@ -186,6 +186,11 @@ impl Student {
         self.dims
     }
 
+    /// pi_s's layers (input row -> joint action means), for export: ELU after each but the last.
+    pub fn layers(&self) -> Result<Vec<crate::mlp::DenseLayer>> {
+        self.mlp.dense_layers()
+    }
+
     fn input(&self, x: &[f32], n: usize) -> Result<Tensor> {
         crate::model::batch_input("student input", x, n, self.dims.input_dim(), &self.device)
     }

@@ -189,7 +189,30 @@ pub fn success(
     }
 }
 
-/// Sizes of o_prop and o_priv.
+/// The observation's segments in order, `(name, size)`: what [`observe`] writes, for anyone who
+/// builds the vector outside warl (an exported policy's metadata). o_prop first, then o_priv.
+pub fn obs_layout(kind: TaskKind, num_joints: usize) -> Vec<(&'static str, usize)> {
+    let mut v = vec![
+        ("base_angular_velocity_body", 3),
+        ("projected_gravity", 3),
+        ("joint_position_minus_q_def", num_joints),
+        ("joint_velocity", num_joints),
+        ("phase_variable", 1),
+    ];
+    if kind.is_dynamic() {
+        v.extend([("rotation_to_go", 1), ("height_error", 1)]);
+    } else {
+        v.extend([
+            ("goal_offset_body", 3),
+            ("orientation_error", 3),
+            ("height_scan", SCAN_POINTS),
+        ]);
+    }
+    v.push(("base_linear_velocity_body", 3));
+    v
+}
+
+/// Sizes of o_prop and o_priv (the sums of [`obs_layout`]'s two parts).
 pub fn obs_dims(kind: TaskKind, num_joints: usize) -> (usize, usize) {
     let prop = 3 + 3 + 2 * num_joints + 1;
     let priv_ = if kind.is_dynamic() {
@@ -258,4 +281,23 @@ pub fn observe(
     put(v.x);
     put(v.y);
     put(v.z);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn obs_layout_adds_up_to_obs_dims() {
+        for kind in [TaskKind::Goal, TaskKind::Backflip, TaskKind::BarrelRoll] {
+            let (prop, priv_) = obs_dims(kind, 12);
+            let sizes: Vec<usize> = obs_layout(kind, 12).iter().map(|s| s.1).collect();
+            assert_eq!(sizes.iter().sum::<usize>(), prop + priv_, "{kind:?}");
+            assert_eq!(
+                sizes[..5].iter().sum::<usize>(),
+                prop,
+                "{kind:?}: o_prop first"
+            );
+        }
+    }
 }

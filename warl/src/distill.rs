@@ -337,9 +337,20 @@ fn save(
 /// --task / --robot, or the teacher run's (its run.json beside checkpoints/), so that a
 /// forgotten flag does not distil on another task with the same observation size.
 fn teacher_task(a: &DistillArgs) -> Result<(String, String)> {
-    let run_json = [a.teacher.join("run.json"), a.teacher.join("../run.json")]
+    recorded_task(&a.teacher, &a.task, &a.robot)
+}
+
+/// Task and robot: the flags where given, else what the run.json next to `path` (a run
+/// directory, its checkpoints/ directory, or a checkpoint file in it) recorded.
+pub fn recorded_task(
+    path: &Path,
+    task: &Option<String>,
+    robot: &Option<String>,
+) -> Result<(String, String)> {
+    let run_json = [path.join("run.json"), path.join("../run.json")]
         .into_iter()
-        .chain(a.teacher.parent().map(|p| p.join("../run.json")))
+        .chain(path.parent().map(|p| p.join("../run.json")))
+        .chain(path.parent().map(|p| p.join("run.json")))
         .find(|p| p.is_file());
     let recorded: Option<serde_json::Value> = run_json
         .as_ref()
@@ -353,10 +364,10 @@ fn teacher_task(a: &DistillArgs) -> Result<(String, String)> {
             .as_ref()
             .and_then(|r| r[key].as_str().map(str::to_string))
             .with_context(|| {
-                format!("--{key}: not given, and the teacher's run.json does not name one")
+                format!("--{key}: not given, and the run's run.json does not name one")
             })
     };
-    Ok((field(&a.task, "task")?, field(&a.robot, "robot")?))
+    Ok((field(task, "task")?, field(robot, "robot")?))
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

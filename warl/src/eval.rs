@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde::{Deserialize, Serialize};
+use warl_curriculum::saved_wrench::{BlendParams, WrenchBuffer};
+use warl_curriculum::{SavedWrench, SwitchingCurriculum};
 use warl_learner::service::CheckpointMeta;
 use warl_learner::{ActorCritic, ObsNormalizer};
 use warl_sim::task::COMMAND_DIM;
@@ -31,6 +33,16 @@ pub struct EvalArgs {
     /// (`Step(q_ref, sigma W_saved(t))`). Excludes a non-zero --alpha.
     #[arg(long)]
     pub replay: Option<f32>,
+    /// With --replay: replay this file's wrench sequence (JSON `{"version":_, "steps":[[fx,
+    /// fy, fz, tx, ty, tz], ...]}`, as --save-wrench writes) instead of the run's W_saved.
+    #[arg(long, requires = "replay")]
+    pub replay_wrench: Option<PathBuf>,
+    /// Build a W_saved from this eval's successful episodes, as the curriculum does in a
+    /// Joint+Wrench phase (Sec. III-D: lower median by norm of every n_succ sequences,
+    /// blended with eta; the run's curriculum settings), and write it here (JSON, the format
+    /// --replay-wrench reads). Needs --alpha > 0: only wrench-policy episodes record one.
+    #[arg(long)]
+    pub save_wrench: Option<PathBuf>,
     /// Parallel robots.
     #[arg(long, default_value_t = 50)]
     pub envs: usize,
@@ -190,17 +202,41 @@ pub fn load(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, Checkpo
     Ok((model, norm, meta))
 }
 
-/// W_saved of the run that holds `checkpoint` (its `curriculum.json`, found next to
+/// The curriculum of the run that holds `checkpoint` (its `curriculum.json`, found next to
 /// `checkpoints/`).
-fn saved_wrench(checkpoint: &Path) -> Result<Vec<[f32; 6]>> {
+fn run_curriculum(checkpoint: &Path, flag: &str) -> Result<(PathBuf, SwitchingCurriculum)> {
     let latest = locate(checkpoint);
     let run_dir = latest
         .parent()
         .and_then(|d| d.parent())
         .unwrap_or(Path::new("."));
     let path = warl_curriculum::service::state_path(run_dir);
-    let cur = warl_curriculum::SwitchingCurriculum::load(&path)
-        .with_context(|| format!("--replay: reading the saved wrench from {}", path.display()))?;
+    let cur = SwitchingCurriculum::load(&path)
+        .with_context(|| format!("{flag}: reading the curriculum state {}", path.display()))?;
+    Ok((path, cur))
+}
+
+/// The wrench sequence to replay: --replay-wrench's file, else the run's W_saved.
+fn saved_wrench(a: &EvalArgs) -> Result<Vec<[f32; 6]>> {
+    if let Some(file) = &a.replay_wrench {
+        let text = std::fs::read_to_string(file)
+            .with_context(|| format!("--replay-wrench: reading {}", file.display()))?;
+        let w: SavedWrench = serde_json::from_str(&text).with_context(|| {
+            format!(
+                "--replay-wrench: {} is not a wrench sequence (`version`, `steps`)",
+                file.display()
+            )
+        })?;
+        warl_curriculum::saved_wrench::check_finite(&w.steps)
+            .with_context(|| format!("--replay-wrench: {}", file.display()))?;
+        anyhow::ensure!(
+            !w.steps.is_empty(),
+            "--replay-wrench: {} holds no steps",
+            file.display()
+        );
+        return Ok(w.steps);
+    }
+    let (path, cur) = run_curriculum(&a.checkpoint, "--replay")?;
     let steps = cur.saved_wrench().steps.clone();
     anyhow::ensure!(
         !steps.is_empty(),
@@ -247,7 +283,7 @@ fn teacher_episodes(
             );
             WrenchSource::Replay {
                 scale: k,
-                saved: std::sync::Arc::new(saved_wrench(&a.checkpoint)?),
+                saved: std::sync::Arc::new(saved_wrench(a)?),
             }
         }
         None if a.alpha > 0.0 => WrenchSource::Policy { alpha: a.alpha },
@@ -295,6 +331,46 @@ fn teacher_episodes(
             .with_context(|| format!("--trace: writing {}", path.display()))?;
     }
     Ok((reports, meta.iteration, None))
+}
+
+/// `--save-wrench`: W_saved built from the successful episodes' applied wrenches, in the order
+/// they ended, with the run's n_succ, eta and kappa (Sec. III-D, Eqs. 10-12).
+fn save_wrench(a: &EvalArgs, reports: &[EpisodeReport], path: &Path) -> Result<()> {
+    anyhow::ensure!(
+        a.alpha > 0.0,
+        "--save-wrench: needs --alpha > 0 (only the wrench policy's episodes record a wrench)"
+    );
+    let (_, cur) = run_curriculum(&a.checkpoint, "--save-wrench")?;
+    let c = cur.config();
+    let seqs: Vec<&Vec<[f32; 6]>> = reports
+        .iter()
+        .filter(|r| r.success)
+        .filter_map(|r| r.wrench.as_ref())
+        .collect();
+    // Fewer successes than n_succ still give one median (of all of them).
+    let params = BlendParams {
+        n_succ: c.n_succ.min(seqs.len()).max(1),
+        eta: c.eta,
+        kappa: c.kappa,
+    };
+    let mut buf = WrenchBuffer::new();
+    for s in &seqs {
+        buf.push(s, params)?;
+    }
+    anyhow::ensure!(
+        !buf.saved().is_empty(),
+        "--save-wrench: no successful episode, nothing to save"
+    );
+    let text = serde_json::to_string(buf.saved())?;
+    std::fs::write(path, text)
+        .with_context(|| format!("--save-wrench: writing {}", path.display()))?;
+    tracing::info!(
+        sequences = seqs.len(),
+        updates = buf.saved().version,
+        "--save-wrench: wrote {}",
+        path.display()
+    );
+    Ok(())
 }
 
 /// Robot 0's step about to be taken with `action` (its row of the action batch).
@@ -411,6 +487,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         teacher_episodes(&a, cfg)?
     };
     reports.truncate(a.episodes);
+    if let Some(path) = &a.save_wrench {
+        save_wrench(&a, &reports, path)?;
+    }
     let rate = |f: &dyn Fn(&warl_sim::EpisodeReport) -> bool| {
         let sel: Vec<_> = reports.iter().filter(|r| f(r)).collect();
         let s = sel.iter().filter(|r| r.success).count();

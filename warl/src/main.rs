@@ -3,9 +3,12 @@
 mod bench_iteration;
 mod distill;
 mod eval;
+mod export;
+mod onnx;
 mod plot;
 mod report;
 mod roles;
+mod scene;
 mod train;
 
 use anyhow::{Context, Result};
@@ -45,6 +48,11 @@ enum Cmd {
     Actor(roles::ActorArgs),
     /// Evaluate a checkpoint's joint policy (no wrench unless --alpha > 0), or a student.
     Eval(eval::EvalArgs),
+    /// Write a student, or a run's joint policy, as an ONNX file (normaliser folded in).
+    Export(export::ExportArgs),
+    /// Print a task's scene as JSON (robot, physics, rules, terrain boxes, the settled start)
+    /// for a second simulator (scripts/sim2sim.sh).
+    Scene(scene::SceneArgs),
     /// Teacher-student step: DAgger from a trained joint policy to pi_s(a | o_prop history).
     Distill(distill::DistillArgs),
     /// PNG learning curves of a run (reward, success, alpha, per-term rewards, steps/s).
@@ -191,6 +199,8 @@ fn main() -> Result<()> {
         Cmd::Curriculum(a) => rt()?.block_on(roles::curriculum(a)),
         Cmd::Actor(a) => rt()?.block_on(roles::actor(a)),
         Cmd::Eval(a) => eval::run(a),
+        Cmd::Export(a) => export::run(a),
+        Cmd::Scene(a) => scene::run(a),
         Cmd::Distill(a) => distill::run(a),
         Cmd::Plot(a) => report::plot(a),
         Cmd::Watch(a) => rt()?.block_on(report::watch(a)),

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# An exported policy in a second ONNX runtime: `warl export` writes the committed HurdleJump
+# student and joint policy with 1000 random inputs and warl's own outputs for them, and
+# onnxruntime (PyPI, pinned in scripts/python/requirements-onnx.txt, installed once into
+# target/onnx-venv) must give the same numbers. One JSON line per file; exit 0 when both match.
+#
+#   scripts/onnx-check.sh                      # builds target/release/warl if needed
+#   WARL_BIN=/path/to/warl scripts/onnx-check.sh
+#   scripts/onnx-check.sh POLICY.onnx SAMPLES.json   # check one file you exported
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+venv=$root/target/onnx-venv
+req=$root/scripts/python/requirements-onnx.txt
+if ! cmp -s "$req" "$venv/requirements.txt" 2>/dev/null; then
+    echo "onnx-check: installing $(tr '\n' ' ' < <(grep -v '^#' "$req")) into $venv" >&2
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
+    cp "$req" "$venv/requirements.txt"
+fi
+py=$venv/bin/python
+if [[ $# -eq 2 ]]; then
+    exec "$py" scripts/python/onnx_check.py "$1" "$2"
+fi
+if [[ -z "${WARL_BIN:-}" ]]; then
+    cargo build --release -p warl
+    WARL_BIN=$root/target/release/warl
+fi
+tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-onnx.XXXXXX")
+trap 'rm -rf "$tmp"' EXIT
+run=results/hurdle-jump-go2
+status=0
+for c in "$run/student/cmd-r4task-h25:student" "$run:joint_policy"; do
+    ckpt=${c%%:*} name=${c##*:}
+    "$WARL_BIN" export --checkpoint "$ckpt" --task "$run/task.toml" --out "$tmp/$name.onnx" \
+        --samples 1000 --samples-out "$tmp/$name.json" > /dev/null
+    "$py" scripts/python/onnx_check.py "$tmp/$name.onnx" "$tmp/$name.json" || status=1
+done
+exit $status

@@ -1,0 +1,813 @@
+"""Sim2sim: runs a warl policy (trained in rapier) in MuJoCo, on the scene `warl scene` writes.
+
+    sim2sim.py --policy P.onnx --scene S.json --episodes N [--seed S] [--json]
+               [--video out.mp4] [--filmstrip out.png] [--envs-note] [--friction max|rapier]
+    sim2sim.py --scene S.json --cross-check [--json]
+
+The scene (`warl-scene-v1`) carries everything warl runs a task with: the robot MJCF, gains
+and limits, the physics and action parameters, the task's rules and the terrain as boxes. This
+file rebuilds the episode loop of sim/src/env.rs (EnvSpec::new, Env::reset, Env::step) and the
+observation and success rule of sim/src/task.rs on MuJoCo, so that the only thing that
+changes is the physics engine. `--cross-check` replays the scene's open-loop joint-target
+scripts and compares MuJoCo's base height with rapier's, step by step.
+
+Errors a user can cause (a missing file, a scene of another format, a policy that does not fit
+the scene) end with one line on stderr and exit status 2, not a traceback.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+# Offscreen rendering (--video, --filmstrip) needs a GL backend chosen before the import.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+FORMAT = "warl-scene-v1"
+DEFAULT_SEED = 12345
+# Height of the terrain where no box lies under a point (sim/src/terrain.rs VOID_HEIGHT).
+VOID_HEIGHT = -10.0
+# RobotWorld::build drops the robot so that its lowest foot is 2 mm above z = 0.
+PLACEMENT_CLEARANCE_M = 0.002
+# Contact bits: the robot touches the terrain only, never itself (as warl's collision groups
+# in physics.rs). MuJoCo collides a pair when (contype1 & conaffinity2) | (contype2 &
+# conaffinity1) is non-zero.
+ROBOT_BIT, TERRAIN_BIT = 1, 2
+# Cross-check tolerance on the base height, m.
+CROSS_CHECK_TOL_M = 0.05
+# Render size (--video, --filmstrip) and frames in the filmstrip.
+RENDER_W, RENDER_H = 480, 320
+FILMSTRIP_FRAMES = 8
+
+# o_prop as task.rs observe writes it (the scene's obs.layout must start with these).
+PROP_LAYOUT = ["base_angular_velocity_body", "projected_gravity", "joint_position_minus_q_def",
+               "joint_velocity", "phase_variable"]
+
+
+def envs_note(world):
+    """How this MuJoCo environment differs from warl's rapier one (--envs-note)."""
+    f = world.contact_friction
+    return [
+        "joints: MuJoCo integrates the robot in generalised coordinates (exact hinges); warl "
+        "uses rapier impulse joints between separate link bodies, solved with "
+        f"{world.scene['sim'].get('solver_iterations', '?')} iterations per step, so its joints "
+        "can stretch a little under large torques",
+        "contact: MuJoCo soft contacts (default solref/solimp, no margin, pyramidal cone, "
+        "Newton solver; feet creep a little under load) vs rapier's impulse contacts",
+        f"friction ({world.friction_rule}): robot-terrain coefficient {f['mujoco']} in MuJoCo, "
+        f"{f['rapier']} in rapier (MuJoCo combines two geoms by max unless one has the higher "
+        "priority, rapier by average)",
+        "actuation: the same PD law, torque and speed limits as joint torques every physics "
+        "step; MuJoCo's joint limits are soft constraints, rapier's are hard",
+        "start: both settle settle_s under PD at q_def from the same placement; the settled "
+        "base height and joint sag differ (start_height_m)",
+    ]
+
+
+class UserError(Exception):
+    """A problem with the inputs: reported as one line, without a traceback."""
+
+
+# --------------------------------------------------------------------------------------------
+# Small rotation helpers (quaternions are MuJoCo's w, x, y, z).
+
+
+def quat_mul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def quat_conj(q):
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def yaw_of(rot):
+    """Heading of a body: angle of its x axis in the world xy plane (sim/src/math.rs yaw)."""
+    return math.atan2(rot[1, 0], rot[0, 0])
+
+
+def yaw_quat(yaw):
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def rotation_angle(q, q_target):
+    """Angle of the rotation taking q to q_target (the norm of math.rs orientation_error)."""
+    e = quat_mul(quat_conj(q), q_target)
+    return 2.0 * math.atan2(float(np.linalg.norm(e[1:])), abs(float(e[0])))
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs.
+
+
+def load_json(path, what):
+    if not os.path.isfile(path):
+        raise UserError(f"{what} `{path}`: no such file")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError) as e:
+        raise UserError(f"{what} `{path}`: not readable JSON ({e})") from None
+
+
+def load_scene(path):
+    """Reads a `warl scene` JSON and checks the fields this runner uses."""
+    s = load_json(path, "scene")
+    if not isinstance(s, dict) or s.get("format") != FORMAT:
+        got = s.get("format") if isinstance(s, dict) else type(s).__name__
+        raise UserError(
+            f"scene `{path}`: format is {got!r}, expected {FORMAT!r} "
+            "(write one with `warl scene --task T --robot R --open-loop`)"
+        )
+    need = {
+        "robot": ["name", "torso", "joints", "feet", "q_def", "z_star", "kp", "kd",
+                  "torque_limits", "velocity_limits", "mjcf_text"],
+        "sim": ["dt", "decimation", "policy_dt", "settle_s", "fall_depth", "terrain_friction"],
+        "task": ["name", "kind", "goal_distance", "stay_probability", "episode_steps",
+                 "success_position_m", "success_orientation_deg", "reset_velocity_noise_m_s"],
+        "obs": ["prop_dim", "command_dim"],
+    }
+    for part, keys in need.items():
+        if not isinstance(s.get(part), dict):
+            raise UserError(f"scene `{path}`: no `{part}` object")
+        missing = [k for k in keys if k not in s[part]]
+        if missing:
+            raise UserError(f"scene `{path}`: `{part}` lacks {', '.join(missing)}")
+    if not isinstance(s.get("terrain_boxes"), list) or not s["terrain_boxes"]:
+        raise UserError(f"scene `{path}`: no `terrain_boxes`")
+    r = s["robot"]
+    n = len(r["joints"])
+    for k in ["q_def", "kp", "kd", "torque_limits", "velocity_limits"]:
+        if len(r[k]) != n:
+            raise UserError(f"scene `{path}`: robot.{k} has {len(r[k])} values for {n} joints")
+    prop = 3 + 3 + 2 * n + 1
+    layout = [x.get("name") for x in s["obs"].get("layout", [])][:len(PROP_LAYOUT)]
+    if layout and layout != PROP_LAYOUT:
+        raise UserError(f"scene `{path}`: o_prop layout {layout} is not the one this runner "
+                        f"builds ({PROP_LAYOUT})")
+    if s["obs"]["prop_dim"] != prop:
+        raise UserError(
+            f"scene `{path}`: obs.prop_dim is {s['obs']['prop_dim']}, but this runner builds "
+            f"o_prop as angular velocity, gravity, q - q_def, qd, phase ({prop} values)"
+        )
+    return s
+
+
+class Terrain:
+    """The scene's axis-aligned boxes and warl's exact height query (terrain.rs height)."""
+
+    def __init__(self, boxes):
+        self.boxes = [(np.asarray(b["min"], float), np.asarray(b["max"], float)) for b in boxes]
+
+    def height(self, x, y):
+        h = VOID_HEIGHT
+        for lo, hi in self.boxes:
+            if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]:
+                h = max(h, hi[2])
+        return h
+
+
+# --------------------------------------------------------------------------------------------
+# The MuJoCo world.
+
+
+class World:
+    """The compiled scene, its index maps, the PD law and the settled episode-start snapshot."""
+
+    def __init__(self, scene, friction_rule="max"):
+        self.scene = scene
+        r, sim = scene["robot"], scene["sim"]
+        self.terrain = Terrain(scene["terrain_boxes"])
+        self.friction_rule = friction_rule
+        self.model, self.contact_friction = self._compile(scene, friction_rule)
+        m = self.model
+        self.n = len(r["joints"])
+        self.q_def = np.asarray(r["q_def"], float)
+        self.kp = np.asarray(r["kp"], float)
+        self.kd = np.asarray(r["kd"], float)
+        self.tau_lim = np.asarray(r["torque_limits"], float)
+        self.vel_lim = np.asarray(r["velocity_limits"], float)
+        self.decimation = int(sim["decimation"])
+        self.policy_dt = float(sim["policy_dt"])
+
+        # Hinges in action order. qpos of a hinge is its angle plus `ref` (qpos0); warl's
+        # joint angle is measured from the model pose, so q = qpos - qpos0 (RobotWorld
+        # set_configuration writes q + reference the same way).
+        qadr, dadr = [], []
+        for name in r["joints"]:
+            j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0:
+                raise UserError(f"robot `{r['name']}`: joint `{name}` is not in the MJCF")
+            if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                raise UserError(f"robot `{r['name']}`: joint `{name}` is not a hinge")
+            qadr.append(m.jnt_qposadr[j])
+            dadr.append(m.jnt_dofadr[j])
+        self.qadr = np.asarray(qadr)
+        self.dadr = np.asarray(dadr)
+        self.qref0 = m.qpos0[self.qadr].copy()
+
+        self.base = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, r["torso"])
+        if self.base < 0:
+            raise UserError(f"robot `{r['name']}`: no body `{r['torso']}` in the MJCF")
+        j = m.body_jntadr[self.base]
+        if m.body_jntnum[self.base] < 1 or m.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE \
+                or m.body_parentid[self.base] != 0:
+            raise UserError(f"robot `{r['name']}`: body `{r['torso']}` is not a child of the "
+                            "world with a free joint")
+        self.bq = m.jnt_qposadr[j]  # base position qpos[bq:bq+3], quaternion [bq+3:bq+7]
+        self.bv = m.jnt_dofadr[j]   # linear velocity (world) qvel[bv:bv+3], angular (body) +3
+        self.feet = []
+        for name in r["feet"]:
+            g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+            if g < 0:
+                raise UserError(f"robot `{r['name']}`: foot geom `{name}` is not in the MJCF")
+            self.feet.append(g)
+
+        self.snapshot = self._settle(scene)
+        d = self.new_data()
+        self.restore(d)
+        self.start_p, self.start_quat, rot = self.base_pose(d)
+        self.start_yaw = yaw_of(rot)
+        self.start_q = d.qpos[self.qadr] - self.qref0
+
+    @staticmethod
+    def _compile(scene, friction_rule):
+        """MJCF + terrain boxes + a light. The robot's geoms collide with the terrain only.
+        Returns the model and the robot-terrain friction coefficients in effect (MuJoCo's and
+        rapier's, one per distinct robot geom friction)."""
+        r, sim = scene["robot"], scene["sim"]
+        try:
+            spec = mujoco.MjSpec.from_string(r["mjcf_text"])
+        except Exception as e:  # noqa: BLE001 (mujoco raises ValueError with the XML error)
+            raise UserError(f"robot `{r['name']}`: MuJoCo cannot load the MJCF ({e})") from None
+        spec.option.timestep = float(sim["dt"])
+        spec.option.gravity = [0.0, 0.0, -9.81]
+        spec.visual.global_.offwidth = max(640, RENDER_W)
+        spec.visual.global_.offheight = max(480, RENDER_H)
+        robot_frictions = set()
+        for g in spec.geoms:
+            if g.contype or g.conaffinity:  # collision geoms (0/0 ones are visual only)
+                g.contype, g.conaffinity = ROBOT_BIT, TERRAIN_BIT
+                robot_frictions.add(round(float(g.friction[0]), 9))
+
+        # Friction. warl's terrain colliders get sim.terrain_friction (terrain.rs insert) and
+        # each robot collider its MJCF geom friction (rapier3d-mjcf); rapier combines the two
+        # by their average (CoefficientCombineRule::Average, its default), MuJoCo by max
+        # (option fricmix). "max" keeps MuJoCo's own rule; "rapier" gives the terrain the
+        # higher geom priority (MuJoCo then uses that geom's friction alone) with the value
+        # rapier computes, which needs one friction for all robot geoms.
+        mu = float(sim["terrain_friction"])
+        rapier_mu = sorted({(r_mu + mu) / 2.0 for r_mu in robot_frictions})
+        priority = 0
+        if friction_rule == "rapier":
+            if len(robot_frictions) != 1:
+                raise UserError(
+                    "--friction rapier: the robot's collision geoms have several frictions "
+                    f"({sorted(robot_frictions)}); one terrain value cannot reproduce them all"
+                )
+            mu, priority = rapier_mu[0], 1
+            mujoco_mu = [mu]
+        else:
+            mujoco_mu = sorted({max(r_mu, mu) for r_mu in robot_frictions})
+
+        grid = spec.add_texture(name="warl_grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=256,
+                                height=256, rgb1=[0.42, 0.46, 0.5], rgb2=[0.32, 0.35, 0.38])
+        floor_mat = spec.add_material(name="warl_floor", texrepeat=[2, 2], texuniform=True)
+        floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = grid.name
+        for i, b in enumerate(scene["terrain_boxes"]):
+            lo, hi = np.asarray(b["min"], float), np.asarray(b["max"], float)
+            g = spec.worldbody.add_geom(
+                name=f"terrain_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=(hi - lo) / 2.0, pos=(hi + lo) / 2.0,
+                friction=[mu, 0.005, 0.0001], priority=priority,
+                contype=TERRAIN_BIT, conaffinity=ROBOT_BIT,
+            )
+            if hi[2] <= 1e-6:
+                g.material = "warl_floor"
+            else:
+                g.rgba = [0.85, 0.45, 0.2, 1.0]
+        spec.add_texture(name="warl_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                         builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256,
+                         rgb1=[0.55, 0.7, 0.85], rgb2=[0.1, 0.12, 0.15])
+        spec.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                                 pos=[0, -2, 5], dir=[0.2, 0.4, -1.0], castshadow=True)
+        try:
+            model = spec.compile()
+        except Exception as e:  # noqa: BLE001
+            raise UserError(f"robot `{r['name']}`: the scene does not compile in MuJoCo ({e})") \
+                from None
+        return model, {"mujoco": mujoco_mu, "rapier": rapier_mu}
+
+    def new_data(self):
+        return mujoco.MjData(self.model)
+
+    def _settle(self, scene):
+        """RobotWorld::build + EnvSpec::new: the robot at q_def, upright, base above the
+        origin with its lowest foot just touching z = 0, then settle_s of PD at q_def."""
+        m, d = self.model, self.new_data()
+        d.qpos[self.bq:self.bq + 7] = [0, 0, 1.0, 1, 0, 0, 0]
+        d.qpos[self.qadr] = self.q_def + self.qref0
+        mujoco.mj_kinematics(m, d)
+        lowest = min(d.geom_xpos[g][2] - self._foot_radius(g) for g in self.feet)
+        d.qpos[self.bq + 2] = 1.0 - lowest + PLACEMENT_CLEARANCE_M
+        d.qvel[:] = 0
+        mujoco.mj_forward(m, d)
+        steps = round(scene["sim"]["settle_s"] / scene["sim"]["dt"])
+        for _ in range(steps):
+            self.pd_step(d, self.q_def)
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+            raise UserError(f"robot `{scene['robot']['name']}` does not settle at q_def in MuJoCo")
+        return d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy()
+
+    def _foot_radius(self, g):
+        # As RobotWorld::lowest_foot_point: a sphere's radius, 0 for another shape.
+        if self.model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
+            return float(self.model.geom_size[g][0])
+        return 0.0
+
+    def restore(self, d):
+        qpos, qvel, warm = self.snapshot
+        mujoco.mj_resetData(self.model, d)  # also clears the warning counters sane() reads
+        d.qpos[:] = qpos
+        d.qvel[:] = qvel
+        d.qacc_warmstart[:] = warm
+        mujoco.mj_forward(self.model, d)
+
+    def joint_state(self, d):
+        return d.qpos[self.qadr] - self.qref0, d.qvel[self.dadr]
+
+    def pd_step(self, d, q_ref):
+        """One physics step under Actuation::torque (physics.rs): the clipped PD torque, zeroed
+        where a joint at its speed limit would be pushed further along its motion."""
+        q, qd = self.joint_state(d)
+        tau = np.clip(self.kp * (q_ref - q) - self.kd * qd, -self.tau_lim, self.tau_lim)
+        tau[(np.abs(qd) >= self.vel_lim) & (tau * qd > 0)] = 0.0
+        d.qfrc_applied[self.dadr] = tau
+        mujoco.mj_step(self.model, d)
+
+    def simulate(self, d, q_ref):
+        """Env::simulate: `decimation` physics steps toward one fixed q_ref."""
+        for _ in range(self.decimation):
+            self.pd_step(d, q_ref)
+
+    def base_z(self, d):
+        return float(d.qpos[self.bq + 2])
+
+    def base_pose(self, d):
+        """Base position, quaternion (w, x, y, z) and rotation matrix, read from the free
+        joint's qpos: after mj_step, d.xpos / d.xmat still hold the pose before the step's
+        integration, qpos the pose after it."""
+        p = d.qpos[self.bq:self.bq + 3].copy()
+        quat = d.qpos[self.bq + 3:self.bq + 7].copy()
+        quat /= np.linalg.norm(quat)
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        return p, quat, rot.reshape(3, 3)
+
+    def sane(self, d):
+        """False for a non-finite state or one MuJoCo flagged (it resets such a state)."""
+        w = d.warning
+        bad = sum(w[k].number for k in (mujoco.mjtWarning.mjWARN_BADQACC,
+                                         mujoco.mjtWarning.mjWARN_BADQPOS,
+                                         mujoco.mjtWarning.mjWARN_BADQVEL))
+        return bad == 0 and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+
+    def observe(self, d, step):
+        """o_prop (task.rs observe): base angular velocity in the body frame, projected
+        gravity, q - q_def, qd, phase variable phi = t^3 / (1 + t^3) with t in seconds.
+
+        MuJoCo's free-joint qvel[3:6] is the angular velocity in the body's own frame (checked
+        against mj_objectVelocity with flg_local = 1), warl's R^T * angvel; its qvel[0:3] is
+        the world-frame linear velocity of the body origin."""
+        _, _, rot = self.base_pose(d)
+        w_body = d.qvel[self.bv + 3:self.bv + 6]
+        g = -rot[2, :]  # R^T (0, 0, -1)
+        q, qd = self.joint_state(d)
+        t = step * self.policy_dt
+        phi = t ** 3 / (1.0 + t ** 3)
+        return np.concatenate([w_body, g, q - self.q_def, qd, [phi]]).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# The policy.
+
+
+class Policy:
+    """An exported warl student: raw o_prop history (oldest first) and the command in, q_ref
+    out (the normaliser and eq. (2) are inside the graph)."""
+
+    def __init__(self, path, scene):
+        if not os.path.isfile(path):
+            raise UserError(f"policy `{path}`: no such file")
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1  # one core for the whole run, as measured
+        opts.inter_op_num_threads = 1
+        try:
+            self.sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # noqa: BLE001 (onnxruntime raises its own exception types)
+            raise UserError(f"policy `{path}`: onnxruntime cannot load it ({e})") from None
+        meta = self.sess.get_modelmeta().custom_metadata_map
+        ins = {i.name: i.shape for i in self.sess.get_inputs()}
+        outs = {o.name: o.shape for o in self.sess.get_outputs()}
+        r = scene["robot"]
+        n, prop, cmd = len(r["joints"]), scene["obs"]["prop_dim"], scene["obs"]["command_dim"]
+
+        def bad(why):
+            return UserError(f"policy `{path}` does not fit scene `{r['name']}`/"
+                             f"`{scene['task']['name']}`: {why}")
+
+        if "o_prop_history" not in ins or "command" not in ins or "q_ref" not in outs:
+            raise bad(f"expected inputs o_prop_history, command and output q_ref; it has inputs "
+                      f"{sorted(ins)} and outputs {sorted(outs)} (a teacher policy is not "
+                      "supported: it needs privileged observations)")
+        h_shape, c_shape, q_shape = ins["o_prop_history"], ins["command"], outs["q_ref"]
+        if len(h_shape) != 3 or len(c_shape) != 2 or len(q_shape) != 2:
+            raise bad(f"input shapes {h_shape}, {c_shape} and output {q_shape} are not "
+                      "[batch, history, prop], [batch, command], [batch, joints]")
+        history = meta.get("history", h_shape[1])
+        try:
+            self.history = int(history)
+        except (TypeError, ValueError):
+            raise bad(f"history length {history!r} is not a number") from None
+        checks = [
+            ("prop_dim", h_shape[2], meta.get("prop_dim"), prop),
+            ("command_dim", c_shape[1], meta.get("command_dim"), cmd),
+            ("joint count", q_shape[1], None, n),
+        ]
+        for what, dim, m_val, want in checks:
+            for got in (dim, m_val):
+                if got is not None and isinstance(got, (int, str)) and str(got).isdigit() \
+                        and int(got) != want:
+                    raise bad(f"its {what} is {got}, the scene's {want}")
+        if isinstance(h_shape[1], int) and h_shape[1] != self.history:
+            raise bad(f"metadata history {self.history} but input shape {h_shape}")
+        if "joint_names" in meta and json.loads(meta["joint_names"]) != r["joints"]:
+            raise bad(f"joint order {meta['joint_names']} differs from the scene's")
+        if "q_def" in meta and not np.allclose(json.loads(meta["q_def"]), r["q_def"], atol=1e-6):
+            raise bad("its q_def differs from the scene's (o_prop holds q - q_def)")
+        if "robot" in meta and meta["robot"] != r["name"]:
+            raise bad(f"it was trained on robot `{meta['robot']}`")
+        self.task = meta.get("task")
+        self.name = meta.get("policy", "?")
+        self.prop, self.cmd_dim = prop, cmd
+
+    def __call__(self, history, command):
+        return self.sess.run(["q_ref"], {"o_prop_history": history, "command": command})[0]
+
+
+# --------------------------------------------------------------------------------------------
+# Episodes.
+
+
+def plan_episodes(world, scene, n, seed):
+    """Env::reset + sample_target + perturb_start for n episodes, drawn in episode order
+    (so results do not depend on the batch size): stay or go, the target, the command and
+    the start velocity."""
+    t, z_star = scene["task"], float(scene["robot"]["z_star"])
+    rng = np.random.default_rng(seed)
+    sx, sy = float(world.start_p[0]), float(world.start_p[1])
+    start = np.array([sx, sy, world.terrain.height(sx, sy) + z_star])
+    yaw = world.start_yaw
+    c, s = math.cos(-yaw), math.sin(-yaw)
+    plans = []
+    noise = float(t["reset_velocity_noise_m_s"])
+    for _ in range(n):
+        stay = rng.random() < t["stay_probability"]
+        if stay:
+            p = start.copy()
+        else:
+            x = sx + float(t["goal_distance"])
+            p = np.array([x, sy, world.terrain.height(x, sy) + z_star])
+        dp = p - start
+        command = np.array([c * dp[0] - s * dp[1], s * dp[0] + c * dp[1], dp[2]])
+        v = rng.uniform(-noise, noise, 2) if noise > 0 else np.zeros(2)
+        plans.append({"stay": bool(stay), "target": p, "command": command, "v0": v})
+    return plans
+
+
+def run_episodes(world, policy, scene, plans, batch, record_first):
+    """Runs the planned episodes, `batch` MjData at a time with one policy call per step.
+    Returns one result per episode and, with record_first, the first episode's qpos at its
+    start and after every policy step (for rendering)."""
+    task = scene["task"]
+    steps = int(task["episode_steps"])
+    fall_z = float(world.start_p[2]) - float(scene["sim"]["fall_depth"])
+    tol_p = float(task["success_position_m"])
+    tol_r = math.radians(float(task["success_orientation_deg"]))
+    q_target = yaw_quat(world.start_yaw)
+    datas = [world.new_data() for _ in range(min(batch, len(plans)))]
+    results, frames = [None] * len(plans), []
+    for b0 in range(0, len(plans), batch):
+        idx = list(range(b0, min(b0 + batch, len(plans))))
+        k = len(idx)
+        hist = np.zeros((k, policy.history, policy.prop), np.float32)
+        cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
+        for e, i in enumerate(idx):
+            d = datas[e]
+            world.restore(d)
+            d.qvel[world.bv:world.bv + 2] += plans[i]["v0"]  # a rigid motion of the robot
+            mujoco.mj_forward(world.model, d)
+            hist[e, :] = world.observe(d, 0)  # every slot holds the first o_prop
+        record = record_first and b0 == 0
+        if record:
+            frames.append(datas[0].qpos.copy())
+        active = np.ones(k, bool)
+        fell = np.zeros(k, bool)
+        broke = np.zeros(k, bool)
+        peak = np.full(k, -np.inf)
+        length = np.zeros(k, int)
+        for step in range(1, steps + 1):
+            act = np.flatnonzero(active)
+            q_ref = policy(hist[act], cmd[act]).astype(float)
+            for e, qr in zip(act, q_ref):
+                d = datas[e]
+                world.simulate(d, qr)
+                length[e] = step
+                if not world.sane(d):
+                    broke[e] = fell[e] = True
+                    active[e] = False
+                    continue
+                z = world.base_z(d)
+                peak[e] = max(peak[e], z)
+                if z < fall_z:
+                    fell[e] = True
+                    active[e] = False
+                elif step < steps:
+                    hist[e, :-1] = hist[e, 1:]
+                    hist[e, -1] = world.observe(d, step)
+            if record and length[0] == step:
+                frames.append(datas[0].qpos.copy())
+            if not active.any():
+                break
+        for e, i in enumerate(idx):
+            d = datas[e]
+            p_star = plans[i]["target"]
+            if broke[e]:
+                err, ang = float("nan"), float("nan")
+            else:
+                p, quat, _ = world.base_pose(d)
+                err = float(np.linalg.norm(p - p_star))
+                ang = rotation_angle(quat, q_target)
+            # task.rs success, judged on the state at the time-out; a fall is a failure.
+            ok = (not fell[e]) and err < tol_p and ang < tol_r
+            results[i] = {"stay": plans[i]["stay"], "success": bool(ok),
+                          "terminated": bool(fell[e]), "non_finite": bool(broke[e]),
+                          "length": int(length[e]), "peak_z": float(peak[e]),
+                          "final_position_error_m": err}
+    return results, frames
+
+
+def stats(values):
+    v = [x for x in values if math.isfinite(x)]
+    if not v:
+        return None
+    return {"min": min(v), "mean": sum(v) / len(v), "max": max(v)}
+
+
+def summarise(results, scene, world, args, wall_s, episodes_s, policy):
+    def rate(sel):
+        sel = list(sel)
+        return (sum(r["success"] for r in sel) / len(sel) if sel else 0.0), len(sel)
+
+    n = len(results)
+    all_rate, _ = rate(results)
+    goal_rate, ng = rate(r for r in results if not r["stay"])
+    stay_rate, ns = rate(r for r in results if r["stay"])
+    errs = [r["final_position_error_m"] for r in results
+            if math.isfinite(r["final_position_error_m"])]
+    out = {
+        "engine": f"mujoco {mujoco.__version__}",
+        "task": scene["task"]["name"],
+        "robot": scene["robot"]["name"],
+        "episodes": n,
+        "success_rate": all_rate,
+        "goal_success_rate": goal_rate,
+        "stay_success_rate": stay_rate,
+        "goal_episodes": ng,
+        "stay_episodes": ns,
+        "terminated_rate": sum(r["terminated"] for r in results) / n,
+        "peak_base_height_m": {
+            "goal_success": stats(r["peak_z"] for r in results
+                                  if not r["stay"] and r["success"]),
+            "goal_failure": stats(r["peak_z"] for r in results
+                                  if not r["stay"] and not r["success"]),
+        },
+        "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
+        "seed": args.seed,
+        "wall_s": round(wall_s, 3),
+        "episodes_wall_s": round(episodes_s, 3),
+        "policy_steps": sum(r["length"] for r in results),
+        "non_finite_episodes": sum(r["non_finite"] for r in results),
+        "reset_velocity_noise_m_s": scene["task"]["reset_velocity_noise_m_s"],
+        "friction_rule": args.friction,
+        "contact_friction": world.contact_friction,
+        "policy": policy.name,
+        "policy_task": policy.task,
+        "start_height_m": {"mujoco": float(world.start_p[2]),
+                           "rapier": _rapier_start_z(scene)},
+    }
+    if args.envs_note:
+        out["envs_note"] = envs_note(world)
+    return out
+
+
+def _rapier_start_z(scene):
+    try:
+        return float(scene["start_rapier"]["base_pos"][2])
+    except (KeyError, IndexError, TypeError):
+        return None
+
+
+# --------------------------------------------------------------------------------------------
+# Rendering.
+
+
+def render(world, frames, video, filmstrip, fps):
+    """Renders the recorded qpos frames with a camera beside the robot (at -y, looking along
+    +y, so forward motion runs left to right and a jump shows its height)."""
+    m = world.model
+    d = world.new_data()
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.azimuth, cam.elevation, cam.distance = 90.0, -12.0, 2.4
+    try:
+        renderer = mujoco.Renderer(m, RENDER_H, RENDER_W)
+    except Exception as e:  # noqa: BLE001 (no GL context: say so instead of a traceback)
+        raise UserError(f"offscreen rendering failed (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): "
+                        f"{e}") from None
+    images = []
+    for qpos in frames:
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        p = d.xpos[world.base]
+        cam.lookat[:] = [p[0], p[1], 0.4]
+        renderer.update_scene(d, cam)
+        images.append(renderer.render().copy())
+    renderer.close()
+    if video:
+        import imageio.v2 as imageio
+
+        with imageio.get_writer(video, fps=fps, codec="libx264", macro_block_size=16,
+                                quality=7) as w:
+            for im in images:
+                w.append_data(im)
+    if filmstrip:
+        from PIL import Image, ImageDraw
+
+        picks = np.linspace(0, len(images) - 1, min(FILMSTRIP_FRAMES, len(images))).round()
+        strip = Image.new("RGB", (RENDER_W * len(picks), RENDER_H))
+        for k, i in enumerate(picks.astype(int)):
+            tile = Image.fromarray(images[i])
+            ImageDraw.Draw(tile).text((8, 6), f"t = {i * world.policy_dt:.2f} s",
+                                      fill=(255, 255, 255))
+            strip.paste(tile, (k * RENDER_W, 0))
+        strip.save(filmstrip)
+
+
+# --------------------------------------------------------------------------------------------
+# Commands.
+
+
+def cross_check(world, scene):
+    """The scene's open-loop scripts (`warl scene --open-loop`) from the settled start, no
+    noise: MuJoCo's base height at the start of each policy step against rapier's."""
+    scripts = scene.get("open_loop")
+    if not scripts:
+        raise UserError("the scene has no `open_loop` scripts: write it with "
+                        "`warl scene --task T --robot R --open-loop`")
+    d = world.new_data()
+    rows = []
+    for s in scripts:
+        world.restore(d)
+        heights = []
+        for q_ref in s["q_ref"]:
+            heights.append(world.base_z(d))
+            world.simulate(d, np.asarray(q_ref, float))
+        mj, rp = np.asarray(heights), np.asarray(s["base_height"], float)
+        if len(mj) != len(rp):
+            raise UserError(f"open-loop script `{s['name']}`: {len(s['q_ref'])} q_ref rows "
+                            f"but {len(rp)} base heights")
+        diff = np.abs(mj - rp)
+        rows.append({
+            "name": s["name"],
+            "max_abs_diff_m": float(diff.max()),
+            "mean_abs_diff_m": float(diff.mean()),
+            "mujoco_peak_m": float(mj.max()),
+            "rapier_peak_m": float(rp.max()),
+            "mujoco_start_height_m": float(mj[0]),
+            "rapier_start_height_m": float(rp[0]),
+        })
+    out = {"cross_check": rows, "engine": f"mujoco {mujoco.__version__}"}
+    sr = scene.get("start_rapier")
+    if sr:
+        out["settled"] = {
+            "mujoco_base_pos": [float(x) for x in world.start_p],
+            "rapier_base_pos": sr["base_pos"],
+            "mujoco_base_quat_wxyz": [float(x) for x in world.start_quat],
+            "rapier_base_quat_wxyz": sr["base_quat_wxyz"],
+            "max_abs_joint_diff_rad": float(np.abs(world.start_q - np.asarray(sr["q"])).max()),
+        }
+    out["tolerance_m"] = CROSS_CHECK_TOL_M
+    out["ok"] = all(r["max_abs_diff_m"] <= CROSS_CHECK_TOL_M for r in rows)
+    return out
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scene", required=True, help="`warl scene` JSON (warl-scene-v1)")
+    p.add_argument("--policy", help="exported student policy (.onnx)")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    p.add_argument("--json", action="store_true", help="print one JSON line only")
+    p.add_argument("--video", help="render the first episode to this .mp4")
+    p.add_argument("--filmstrip", help="render ~8 frames of the first episode to this .png")
+    p.add_argument("--envs-note", action="store_true",
+                   help="add to the output how the MuJoCo environment differs from warl's")
+    p.add_argument("--cross-check", action="store_true",
+                   help="compare the scene's open-loop scripts with rapier instead of a policy")
+    p.add_argument("--friction", choices=["max", "rapier"], default="max",
+                   help="terrain friction: MuJoCo's max rule (default) or rapier's average")
+    p.add_argument("--batch", type=int, default=50,
+                   help="episodes stepped together (one policy call per step for all)")
+    a = p.parse_args(argv)
+    if not a.cross_check and not a.policy:
+        p.error("--policy is required (or --cross-check)")
+    if a.episodes < 1 or a.batch < 1:
+        p.error("--episodes and --batch must be at least 1")
+    return a
+
+
+def main(argv):
+    t0 = time.perf_counter()
+    args = parse_args(argv)
+    scene = load_scene(args.scene)
+    if args.cross_check:
+        world = World(scene, args.friction)
+        out = cross_check(world, scene)
+        out["friction_rule"] = args.friction
+        out["contact_friction"] = world.contact_friction
+        out["wall_s"] = round(time.perf_counter() - t0, 3)
+        if args.envs_note:
+            out["envs_note"] = envs_note(world)
+        if args.json:
+            print(json.dumps(out))
+        else:
+            for r in out["cross_check"]:
+                print(f"{r['name']}: max |dz| {r['max_abs_diff_m']:.4f} m, mean "
+                      f"{r['mean_abs_diff_m']:.4f} m; peak mujoco {r['mujoco_peak_m']:.3f} / "
+                      f"rapier {r['rapier_peak_m']:.3f} m; start {r['mujoco_start_height_m']:.3f}"
+                      f" / {r['rapier_start_height_m']:.3f} m")
+            print("ok" if out["ok"] else f"FAIL: a difference above {CROSS_CHECK_TOL_M} m")
+        return 0 if out["ok"] else 1
+
+    kind = scene["task"]["kind"]
+    if kind != "goal":
+        raise UserError(f"task `{scene['task']['name']}` is of kind `{kind}`: not supported yet "
+                        "(goal tasks only; --cross-check works for any task)")
+    policy = Policy(args.policy, scene)
+    if policy.task and policy.task != scene["task"]["name"]:
+        print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
+              f" the scene is `{scene['task']['name']}`", file=sys.stderr)
+    world = World(scene, args.friction)
+    plans = plan_episodes(world, scene, args.episodes, args.seed)
+    t1 = time.perf_counter()
+    record = bool(args.video or args.filmstrip)
+    results, frames = run_episodes(world, policy, scene, plans, args.batch, record)
+    episodes_s = time.perf_counter() - t1
+    if record:
+        render(world, frames, args.video, args.filmstrip, fps=round(1.0 / world.policy_dt))
+    out = summarise(results, scene, world, args, time.perf_counter() - t0, episodes_s, policy)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        o = out
+        print(f"mujoco {mujoco.__version__}: success {o['success_rate']:.3f} over "
+              f"{o['episodes']} episodes (goal {o['goal_success_rate']:.3f} of "
+              f"{o['goal_episodes']}, stay {o['stay_success_rate']:.3f} of {o['stay_episodes']}),"
+              f" terminated {o['terminated_rate']:.3f}, {o['wall_s']:.1f} s")
+        for line in out.get("envs_note", []):
+            print(f"  note: {line}")
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main(sys.argv[1:]))
+    except UserError as e:
+        print(f"sim2sim: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# Sim2sim: a warl policy (trained in rapier) in MuJoCo, on the scene `warl scene` writes (the
+# robot MJCF, gains, limits, terrain boxes and task rules as warl runs them). MuJoCo,
+# onnxruntime and the rest are pinned in scripts/python/requirements-sim2sim.txt and installed
+# once into target/sim2sim-venv (again whenever that file changes). See sim2sim.py for what is
+# replicated and what differs between the engines.
+#
+#   scripts/sim2sim.sh --policy P.onnx --scene S.json --episodes N [--seed S] [--json]
+#                      [--video out.mp4] [--filmstrip out.png] [--envs-note]
+#   scripts/sim2sim.sh --policy P.onnx --task hurdle-jump --robot go2 --episodes N
+#   scripts/sim2sim.sh --scene S.json --cross-check [--json]   # exit 1: base heights differ
+#
+# Without --scene, `--task T --robot R` run `${WARL_BIN:-target/release/warl} scene --task T
+# --robot R --open-loop` into a temporary file. Relative paths are the caller's.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+venv=$root/target/sim2sim-venv
+req=$root/scripts/python/requirements-sim2sim.txt
+if ! cmp -s "$req" "$venv/requirements.txt" 2>/dev/null; then
+    echo "sim2sim: installing $(tr '\n' ' ' < <(grep -v '^#' "$req")) into $venv" >&2
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
+    cp "$req" "$venv/requirements.txt"
+fi
+py=$venv/bin/python
+
+# --task / --robot are for this script only (sim2sim.py reads the scene); pass the rest on.
+scene='' task='' robot=''
+args=()
+while [[ $# -gt 0 ]]; do
+    case $1 in
+        --scene) scene=${2:?--scene needs a file}; args+=("$1" "$2"); shift 2 ;;
+        --scene=*) scene=${1#*=}; args+=("$1"); shift ;;
+        --task) task=${2:?--task needs a name}; shift 2 ;;
+        --task=*) task=${1#*=}; shift ;;
+        --robot) robot=${2:?--robot needs a name}; shift 2 ;;
+        --robot=*) robot=${1#*=}; shift ;;
+        *) args+=("$1"); shift ;;
+    esac
+done
+if [[ -z $scene ]]; then
+    if [[ -z $task || -z $robot ]]; then
+        echo "sim2sim: give --scene S.json, or --task T and --robot R to write one with warl" >&2
+        exit 2
+    fi
+    warl=${WARL_BIN:-$root/target/release/warl}
+    if [[ ! -x $warl ]]; then
+        echo "sim2sim: no warl binary at $warl (cargo build --release -p warl, or set WARL_BIN)" >&2
+        exit 2
+    fi
+    tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-sim2sim.XXXXXX")
+    trap 'rm -rf "$tmp"' EXIT
+    "$warl" scene --task "$task" --robot "$robot" --open-loop > "$tmp/scene.json"
+    args+=(--scene "$tmp/scene.json")
+elif [[ -n $task || -n $robot ]]; then
+    echo "sim2sim: --task/--robot are ignored: the scene $scene says which task and robot" >&2
+fi
+# Not exec: the EXIT trap removes the temporary scene afterwards.
+status=0
+"$py" "$root/scripts/python/sim2sim.py" "${args[@]}" || status=$?
+exit $status

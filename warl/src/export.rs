@@ -1,0 +1,494 @@
+//! `warl export`: a policy as an ONNX file that runs outside warl (onnxruntime, tract, a robot's
+//! C++ stack), with the observation normaliser folded in, as rsl_rl and Isaac Lab export.
+//!
+//! Two kinds of policy:
+//! * a `warl distill` student pi_s(a | o_prop history, command): inputs `o_prop_history`
+//!   `[batch, history, prop_dim]` (oldest step first; after a reset every slot holds the first
+//!   o_prop, as warl fills it) and `command` `[batch, 3]`;
+//! * a training run's joint policy pi_j(a | o_prop, o_priv): input `obs` `[batch, obs_dim]`
+//!   (privileged, so for sim2sim and analysis rather than a robot).
+//!
+//! Inputs are raw (unnormalised) values in the order of `warl_sim::task::obs_layout`. Outputs:
+//! `actions` `[batch, joints]`, the mean action a before eq. (2); and `q_ref` `[batch, joints]`,
+//! the joint targets of eq. (2) as warl applies them:
+//! `q_ref = clamp(q_def + q_range * clip(lambda_joint * a, -1, 1), q_lo, q_hi)`. The PD law
+//! `tau = kp (q_ref - q) - kd qd`, clipped to the torque limits (and 0 in the direction of motion
+//! at the speed limit), runs at `dt` for `decimation` substeps per policy step; the file's
+//! metadata holds all of these.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use warl_learner::{ActorCritic, DenseLayer, ObsNormalizer, Student};
+use warl_sim::task::{obs_layout, COMMAND_DIM};
+use warl_sim::{EnvConfig, EnvSpec};
+
+use crate::onnx::{attr_f, attr_i, Dim, GraphBuilder};
+
+/// The file's `warl.format` metadata value: bump it when inputs, outputs or metadata change.
+pub const FORMAT: &str = "warl-policy-onnx-v1";
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// A `warl distill` student (its directory or student.json), or a training run (a run
+    /// directory, its checkpoints/ directory, or a checkpoint .json): its joint policy pi_j.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The .onnx file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Task and robot for q_ref's bounds and the metadata (default: the ones the student or the
+    /// run recorded).
+    #[arg(long)]
+    pub task: Option<String>,
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Also write this many random inputs with warl's own outputs for them to --samples-out
+    /// (JSON), to check the file in another runtime (`scripts/onnx-check.sh`).
+    #[arg(long, default_value_t = 0)]
+    pub samples: usize,
+    #[arg(long, requires = "samples")]
+    pub samples_out: Option<PathBuf>,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+}
+
+/// The loaded network, for warl's own forward.
+pub enum Network {
+    Student(Student),
+    JointPolicy(ActorCritic),
+}
+
+/// The policy to export.
+pub struct Exportable {
+    /// `student` or `joint_policy`.
+    pub kind: &'static str,
+    pub net: Network,
+    pub layers: Vec<DenseLayer>,
+    pub norm: ObsNormalizer,
+    /// Student: o_prop steps per input (1 for the joint policy, whose input is one `obs`).
+    pub history: usize,
+    /// Normalised width of one step (prop_dim, or obs_dim for the joint policy).
+    pub step_dim: usize,
+    /// Raw command entries appended after the normalised history (student only).
+    pub command_dim: usize,
+    pub iteration: u64,
+    pub task: String,
+    pub robot: String,
+}
+
+impl Exportable {
+    pub fn num_joints(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.out_dim)
+    }
+
+    /// Loads a student or a run's joint policy, checking that the pieces agree.
+    pub fn load(a: &ExportArgs) -> Result<Self> {
+        let p = &a.checkpoint;
+        let e = if crate::distill::is_student(p) {
+            let (student, norm, meta) = crate::distill::load_student(p)?;
+            let d = student.dims();
+            Self {
+                kind: "student",
+                layers: student.layers()?,
+                net: Network::Student(student),
+                norm,
+                history: d.history,
+                step_dim: d.prop_dim,
+                command_dim: d.command_dim,
+                iteration: meta.iterations,
+                task: a.task.clone().unwrap_or(meta.task),
+                robot: a.robot.clone().unwrap_or(meta.robot),
+            }
+        } else {
+            let (model, norm, meta) = crate::eval::load(p, "--checkpoint")?;
+            let dir = crate::eval::locate(p);
+            let (task, robot) = crate::distill::recorded_task(&dir, &a.task, &a.robot)?;
+            let obs_dim = model.dims().obs_dim;
+            Self {
+                kind: "joint_policy",
+                layers: model.joint_policy_layers()?,
+                net: Network::JointPolicy(model),
+                norm,
+                history: 1,
+                step_dim: obs_dim,
+                command_dim: 0,
+                iteration: meta.iteration,
+                task,
+                robot,
+            }
+        };
+        anyhow::ensure!(
+            e.norm.dim() == e.step_dim,
+            "--checkpoint: the normaliser has {} dims, the policy reads {} per step",
+            e.norm.dim(),
+            e.step_dim
+        );
+        let want = e.history * e.step_dim + e.command_dim;
+        anyhow::ensure!(
+            e.layers.first().map(|l| l.in_dim) == Some(want),
+            "--checkpoint: the network reads {:?} inputs, history {} x {} + command {} = {want}",
+            e.layers.first().map(|l| l.in_dim),
+            e.history,
+            e.step_dim,
+            e.command_dim
+        );
+        Ok(e)
+    }
+
+    /// warl's own forward on raw rows (`history * step_dim + command_dim` each): the history
+    /// normalised as `warl eval` does, then the candle network's mean action.
+    pub fn forward(&self, raw: &[f32], n: usize) -> Result<Vec<f32>> {
+        let hw = self.history * self.step_dim;
+        let w = hw + self.command_dim;
+        anyhow::ensure!(
+            raw.len() == n * w,
+            "forward: {} values for {n} rows of {w}",
+            raw.len()
+        );
+        let mut x = raw.to_vec();
+        for row in x.chunks_exact_mut(w) {
+            self.norm.normalize(&mut row[..hw])?;
+        }
+        Ok(match &self.net {
+            Network::Student(s) => s.act(&x, n)?,
+            Network::JointPolicy(m) => m.act_deterministic(&x, n)?.0,
+        })
+    }
+}
+
+/// What eq. (2) needs to turn an action into q_ref, from the robot and task.
+pub struct JointMap {
+    pub q_def: Vec<f32>,
+    pub q_range: Vec<f32>,
+    pub q_lo: Vec<f32>,
+    pub q_hi: Vec<f32>,
+    pub lambda_joint: f32,
+}
+
+impl JointMap {
+    pub fn q_ref(&self, a: &[f32]) -> Vec<f32> {
+        let nj = self.q_def.len();
+        a.iter()
+            .enumerate()
+            .map(|(k, &x)| {
+                let j = k % nj;
+                (self.q_range[j] * (self.lambda_joint * x).clamp(-1.0, 1.0) + self.q_def[j])
+                    .clamp(self.q_lo[j], self.q_hi[j])
+            })
+            .collect()
+    }
+}
+
+/// The ONNX graph of `e`, with `map`'s eq. (2) as the second output.
+pub fn build_graph(e: &Exportable, map: &JointMap) -> GraphBuilder {
+    let nj = e.num_joints();
+    let st = e.norm.state();
+    let mean: Vec<f32> = st.mean.iter().map(|&m| m as f32).collect();
+    let inv_std: Vec<f32> = st
+        .var
+        .iter()
+        .map(|&v| (1.0 / (v.sqrt() + st.eps)) as f32)
+        .collect();
+    let mut g = GraphBuilder::new(&format!("warl_{}", e.kind));
+    let batch = Dim::Named("batch");
+    let (input, step_dims) = if e.kind == "student" {
+        let x = g.input(
+            "o_prop_history",
+            &[batch.clone(), Dim::Fixed(e.history), Dim::Fixed(e.step_dim)],
+            "o_prop of the last `history` policy steps, oldest first, raw values",
+        );
+        (x, vec![1, 1, e.step_dim])
+    } else {
+        let x = g.input(
+            "obs",
+            &[batch.clone(), Dim::Fixed(e.step_dim)],
+            "[o_prop, o_priv], raw values",
+        );
+        (x, vec![1, e.step_dim])
+    };
+    // The normaliser: clip((x - mean) * (1 / (std + eps)), -clip, clip), as warl computes it.
+    let m = g.constant("obs_mean", &step_dims, &mean);
+    let s = g.constant("obs_inv_std", &step_dims, &inv_std);
+    let lo = g.constant("clip_lo", &[], &[-st.clip]);
+    let hi = g.constant("clip_hi", &[], &[st.clip]);
+    let d = g.node("Sub", &[&input, &m], vec![]);
+    let z = g.node("Mul", &[&d, &s], vec![]);
+    let mut h = g.node("Clip", &[&z, &lo, &hi], vec![]);
+    if e.kind == "student" {
+        let shape = g.constant_i64("flat", &[-1, (e.history * e.step_dim) as i64]);
+        h = g.node("Reshape", &[&h, &shape], vec![]);
+        if e.command_dim > 0 {
+            let c = g.input(
+                "command",
+                &[batch.clone(), Dim::Fixed(e.command_dim)],
+                "the episode's command, raw: goal offset in the start heading frame (m, 0 when staying), or [turns, 0, 0]",
+            );
+            h = g.node("Concat", &[&h, &c], vec![attr_i("axis", 1)]);
+        }
+    }
+    let last = e.layers.len() - 1;
+    for (i, l) in e.layers.iter().enumerate() {
+        let w = g.constant(&format!("w{i}"), &[l.out_dim, l.in_dim], &l.weight);
+        let b = g.constant(&format!("b{i}"), &[l.out_dim], &l.bias);
+        h = g.node("Gemm", &[&h, &w, &b], vec![attr_i("transB", 1)]);
+        if i < last {
+            h = g.node("Elu", &[&h], vec![attr_f("alpha", 1.0)]);
+        }
+    }
+    let actions = h;
+    // Eq. (2) with warl's clamps.
+    let lam = g.constant("lambda_joint", &[], &[map.lambda_joint]);
+    let one_lo = g.constant("minus_one", &[], &[-1.0]);
+    let one_hi = g.constant("one", &[], &[1.0]);
+    let range = g.constant("q_range", &[1, nj], &map.q_range);
+    let qdef = g.constant("q_def", &[1, nj], &map.q_def);
+    let qlo = g.constant("q_lo", &[1, nj], &map.q_lo);
+    let qhi = g.constant("q_hi", &[1, nj], &map.q_hi);
+    let sa = g.node("Mul", &[&actions, &lam], vec![]);
+    let ca = g.node("Clip", &[&sa, &one_lo, &one_hi], vec![]);
+    let ra = g.node("Mul", &[&ca, &range], vec![]);
+    let q = g.node("Add", &[&ra, &qdef], vec![]);
+    let q = g.node("Max", &[&q, &qlo], vec![]);
+    let q = g.node("Min", &[&q, &qhi], vec![]);
+    g.output(
+        &actions,
+        "actions",
+        &[batch.clone(), Dim::Fixed(nj)],
+        "mean joint action a, before eq. (2)",
+    );
+    g.output(
+        &q,
+        "q_ref",
+        &[batch, Dim::Fixed(nj)],
+        "joint targets (rad): clamp(q_def + q_range * clip(lambda_joint * a, -1, 1), q_lo, q_hi)",
+    );
+    g
+}
+
+/// The file's metadata: everything a robot-side runner needs besides the graph.
+fn metadata(e: &Exportable, cfg: &EnvConfig, map: &JointMap) -> Result<Vec<(String, String)>> {
+    let r = &cfg.robot;
+    let nj = r.joints.len();
+    let layout: Vec<serde_json::Value> = obs_layout(cfg.task.kind, nj)
+        .into_iter()
+        .map(|(name, size)| serde_json::json!({"name": name, "size": size}))
+        .collect();
+    let (prop_dim, _) = warl_sim::task::obs_dims(cfg.task.kind, nj);
+    let mut m = vec![
+        ("warl.format", FORMAT.to_string()),
+        ("warl.version", env!("CARGO_PKG_VERSION").to_string()),
+        ("policy", e.kind.to_string()),
+        ("robot", r.name.clone()),
+        ("task", cfg.task.name.clone()),
+        ("iteration", e.iteration.to_string()),
+        ("obs_layout", serde_json::to_string(&layout)?),
+        ("prop_dim", prop_dim.to_string()),
+        ("history", e.history.to_string()),
+        ("command_dim", e.command_dim.to_string()),
+        ("joint_names", json(&r.joints)?),
+        ("q_def", json(&map.q_def)?),
+        ("q_range", json(&map.q_range)?),
+        ("q_lo", json(&map.q_lo)?),
+        ("q_hi", json(&map.q_hi)?),
+        ("lambda_joint", map.lambda_joint.to_string()),
+        (
+            "action_to_q_ref",
+            "q_ref = clamp(q_def + q_range * clip(lambda_joint * a, -1, 1), q_lo, q_hi)".into(),
+        ),
+        ("kp", json(&r.kp)?),
+        ("kd", json(&r.kd)?),
+        ("torque_limits", json(&r.torque_limits)?),
+        ("velocity_limits", json(&r.velocity_limits)?),
+        (
+            "pd_law",
+            "tau = clip(kp (q_ref - q) - kd qd, -torque_limits, torque_limits); tau = 0 where \
+             |qd| >= velocity_limits and tau qd > 0"
+                .into(),
+        ),
+        ("dt", cfg.sim.dt.to_string()),
+        ("decimation", cfg.sim.decimation.to_string()),
+        ("policy_dt", cfg.sim.policy_dt().to_string()),
+        ("z_star", r.z_star.to_string()),
+        ("episode_s", cfg.task.episode_s.to_string()),
+        (
+            "normalizer",
+            "folded in: clip((x - mean) / (sqrt(var) + eps), -clip, clip)".into(),
+        ),
+    ];
+    if e.kind == "student" {
+        m.push((
+            "history_reset",
+            "after a reset every history slot holds the first o_prop".into(),
+        ));
+    }
+    Ok(m.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
+}
+
+/// JSON of a value, for metadata.
+fn json<T: Serialize + ?Sized>(v: &T) -> Result<String> {
+    Ok(serde_json::to_string(v)?)
+}
+
+/// Random raw inputs with warl's outputs, for another runtime to reproduce.
+#[derive(Serialize)]
+pub struct Samples {
+    pub input_names: Vec<String>,
+    /// Per input: `n` rows, flattened.
+    pub inputs: Vec<Vec<f32>>,
+    pub input_shapes: Vec<Vec<usize>>,
+    pub actions: Vec<f32>,
+    pub q_ref: Vec<f32>,
+    pub n: usize,
+    pub num_joints: usize,
+}
+
+/// `n` random raw inputs around the normaliser's statistics (out to 3 std, so that some pass
+/// the clip), and warl's outputs for them.
+pub fn samples(e: &Exportable, map: &JointMap, n: usize, seed: u64) -> Result<Samples> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let st = e.norm.state();
+    let mut x = Vec::with_capacity(n * e.history * e.step_dim);
+    let mut cmd = Vec::with_capacity(n * e.command_dim);
+    for _ in 0..n {
+        for _ in 0..e.history {
+            for k in 0..e.step_dim {
+                let u: f64 = rng.random_range(-3.0..3.0);
+                x.push((st.mean[k] + u * (st.var[k].sqrt() + st.eps)) as f32);
+            }
+        }
+        for _ in 0..e.command_dim {
+            cmd.push(rng.random_range(-2.0f32..2.0));
+        }
+    }
+    let w = e.history * e.step_dim + e.command_dim;
+    let mut rows = Vec::with_capacity(n * w);
+    for i in 0..n {
+        let hw = e.history * e.step_dim;
+        rows.extend_from_slice(&x[i * hw..(i + 1) * hw]);
+        rows.extend_from_slice(&cmd[i * e.command_dim..(i + 1) * e.command_dim]);
+    }
+    let actions = e.forward(&rows, n)?;
+    let q_ref = map.q_ref(&actions);
+    let (mut names, mut inputs, mut shapes) = (vec![], vec![], vec![]);
+    if e.kind == "student" {
+        names.push("o_prop_history".to_string());
+        shapes.push(vec![n, e.history, e.step_dim]);
+    } else {
+        names.push("obs".to_string());
+        shapes.push(vec![n, e.step_dim]);
+    }
+    inputs.push(x);
+    if e.command_dim > 0 {
+        names.push("command".to_string());
+        shapes.push(vec![n, e.command_dim]);
+        inputs.push(cmd);
+    }
+    Ok(Samples {
+        input_names: names,
+        inputs,
+        input_shapes: shapes,
+        actions,
+        q_ref,
+        n,
+        num_joints: e.num_joints(),
+    })
+}
+
+/// The robot's eq. (2) constants (q_lo/q_hi from the MJCF joint ranges, as the env clamps).
+pub fn joint_map(cfg: &EnvConfig) -> Result<JointMap> {
+    let spec = EnvSpec::new(cfg.clone()).context("building the robot for q_ref's bounds")?;
+    Ok(JointMap {
+        q_def: cfg.robot.q_def.clone(),
+        q_range: cfg.robot.q_range.clone(),
+        q_lo: spec.q_lo.clone(),
+        q_hi: spec.q_hi.clone(),
+        lambda_joint: cfg.sim.lambda_joint,
+    })
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same directory (no half-written
+/// file under the final name).
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    // Readable by all, as a file written with `File::create` would be (tempfile's default is
+    // 0600).
+    #[cfg(unix)]
+    let perms = std::os::unix::fs::PermissionsExt::from_mode(0o644);
+    #[cfg(not(unix))]
+    let perms = std::fs::metadata(dir)?.permissions();
+    let mut f = tempfile::Builder::new()
+        .permissions(perms)
+        .tempfile_in(dir)
+        .with_context(|| format!("writing into {}", dir.display()))?;
+    std::io::Write::write_all(&mut f, bytes)?;
+    f.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+pub fn run(a: ExportArgs) -> Result<()> {
+    let e = Exportable::load(&a)?;
+    let cfg = EnvConfig::load(&e.robot, &e.task)
+        .with_context(|| format!("--task {} / --robot {}", e.task, e.robot))?;
+    let nj = cfg.robot.joints.len();
+    anyhow::ensure!(
+        nj == e.num_joints(),
+        "--robot {}: {nj} joints, the policy outputs {}",
+        e.robot,
+        e.num_joints()
+    );
+    let (prop_dim, priv_dim) = warl_sim::task::obs_dims(cfg.task.kind, nj);
+    let want = if e.kind == "student" {
+        prop_dim
+    } else {
+        prop_dim + priv_dim
+    };
+    anyhow::ensure!(
+        e.step_dim == want,
+        "--task {}: a step of its observation has {want} values, the policy reads {}",
+        e.task,
+        e.step_dim
+    );
+    if e.command_dim > 0 {
+        anyhow::ensure!(
+            e.command_dim == COMMAND_DIM,
+            "--checkpoint: a command of {} entries, warl's has {COMMAND_DIM}",
+            e.command_dim
+        );
+    }
+    let map = joint_map(&cfg)?;
+    let doc = format!(
+        "warl {} of task {} on robot {} (iteration {}). Inputs raw, normaliser folded in; outputs \
+         `actions` (before eq. 2) and `q_ref` (joint targets).",
+        e.kind, e.task, e.robot, e.iteration
+    );
+    let bytes = build_graph(&e, &map).finish(
+        env!("CARGO_PKG_VERSION"),
+        &doc,
+        &metadata(&e, &cfg, &map)?,
+    )?;
+    write_atomic(&a.out, &bytes)?;
+    println!(
+        "wrote {} ({} bytes): {} of {} on {}, opset {}",
+        a.out.display(),
+        bytes.len(),
+        e.kind,
+        e.task,
+        e.robot,
+        crate::onnx::OPSET
+    );
+    if let Some(path) = &a.samples_out {
+        let s = samples(&e, &map, a.samples.max(1), a.seed)?;
+        write_atomic(path, serde_json::to_string(&s)?.as_bytes())?;
+        println!("wrote {} ({} samples)", path.display(), s.n);
+    }
+    Ok(())
+}

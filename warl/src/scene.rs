@@ -1,0 +1,148 @@
+//! `warl scene`: everything a second simulator needs to rebuild a task as warl runs it, read
+//! with warl's own parsers (one definition of the terrain, the start and the success rule):
+//! the robot (its MJCF text, joints, gains and limits), the physics and action parameters, the
+//! task's rules, the terrain as boxes, and the settled start state in rapier. The MuJoCo
+//! sim2sim runner (`scripts/sim2sim.sh`) reads it.
+
+use anyhow::Result;
+use clap::Args;
+use warl_sim::task::{obs_dims, obs_layout, COMMAND_DIM};
+use warl_sim::{EnvConfig, EnvSpec, VecEnv};
+
+/// `warl-scene-v1` JSON.
+pub const FORMAT: &str = "warl-scene-v1";
+
+#[derive(Args)]
+pub struct SceneArgs {
+    #[arg(long, default_value = "hurdle-jump")]
+    pub task: String,
+    #[arg(long, default_value = "go2")]
+    pub robot: String,
+    /// Also run the open-loop joint-target scripts ([`OPEN_LOOP`]) for 1 s in rapier from the
+    /// settled start, and include each script's q_ref and base heights per policy step (the
+    /// physics cross-check against MuJoCo).
+    #[arg(long)]
+    pub open_loop: bool,
+}
+
+/// One phase of an open-loop script: until this time (s), these offsets from q_def.
+pub type ScriptPhase = (f32, [f32; 3]);
+
+/// Open-loop scripts of the physics cross-check, as `(name, [(until_s, offsets from q_def of
+/// each leg's hip, thigh, calf)])`: the settled stand, and a crouch then a full extension.
+pub const OPEN_LOOP: [(&str, &[ScriptPhase]); 2] = [
+    ("stand", &[(1.0, [0.0, 0.0, 0.0])]),
+    (
+        "crouch_jump",
+        &[
+            (0.3, [0.0, 0.5, -0.6]),
+            (0.45, [0.0, -0.5, 0.7]),
+            (1.0, [0.0, 0.0, 0.0]),
+        ],
+    ),
+];
+
+/// Runs each [`OPEN_LOOP`] script for 1 s from the settled start (no start noise, no wrench).
+fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
+    let mut out = Vec::new();
+    for (name, phases) in OPEN_LOOP {
+        let mut env = VecEnv::new(cfg.clone(), 1, 1, 0, false)?;
+        let spec_dt = cfg.sim.policy_dt();
+        let steps = (1.0 / spec_dt).round() as usize;
+        let nj = env.num_joints();
+        let r = &cfg.robot;
+        let lam = cfg.sim.lambda_joint;
+        let (mut q_refs, mut heights) = (Vec::new(), Vec::new());
+        for k in 0..steps {
+            let t = k as f32 * spec_dt;
+            let off = phases
+                .iter()
+                .find(|(until, _)| t < *until)
+                .map_or([0.0; 3], |p| p.1);
+            // Eq. (2) inverted: the action whose q_ref is q_def + offset (within its range).
+            let a: Vec<f32> = (0..nj).map(|j| off[j % 3] / (r.q_range[j] * lam)).collect();
+            let mut q_ref = vec![0.0f32; nj];
+            env.spec.joint_targets(&a, lam, &mut q_ref);
+            heights.push(env.envs()[0].rw.torso().translation().z);
+            q_refs.push(q_ref);
+            env.step(&a)?;
+        }
+        out.push(serde_json::json!({"name": name, "q_ref": q_refs, "base_height": heights}));
+    }
+    Ok(out)
+}
+
+pub fn scene_json(robot: &str, task: &str) -> Result<serde_json::Value> {
+    let cfg = EnvConfig::load(robot, task)?;
+    let mut quiet = cfg.clone();
+    quiet.task.reset_velocity_noise_m_s = 0.0;
+    let spec = EnvSpec::new(quiet.clone())?;
+    // The settled joint angles, read off a fresh env's first observation (q - q_def).
+    let env = VecEnv::new(quiet, 1, 1, 0, false)?;
+    let r = &cfg.robot;
+    let nj = r.joints.len();
+    let obs = env.observations();
+    let q: Vec<f32> = (0..nj).map(|j| obs[6 + j] + r.q_def[j]).collect();
+    let (prop, priv_) = obs_dims(cfg.task.kind, nj);
+    let boxes: Vec<serde_json::Value> = spec
+        .terrain
+        .boxes
+        .iter()
+        .map(|b| serde_json::json!({"min": b.min, "max": b.max}))
+        .collect();
+    let t = &cfg.task;
+    let s = &cfg.sim;
+    let layout: Vec<serde_json::Value> = obs_layout(t.kind, nj)
+        .into_iter()
+        .map(|(name, size)| serde_json::json!({"name": name, "size": size}))
+        .collect();
+    let rot = spec.start_rot;
+    Ok(serde_json::json!({
+        "format": FORMAT,
+        "robot": {
+            "name": r.name, "torso": r.torso, "joints": r.joints, "feet": r.feet,
+            "q_def": r.q_def, "q_range": r.q_range, "q_lo": spec.q_lo, "q_hi": spec.q_hi,
+            "z_star": r.z_star, "kp": r.kp, "kd": r.kd,
+            "torque_limits": r.torque_limits, "velocity_limits": r.velocity_limits,
+            "mjcf_text": r.mjcf_text,
+        },
+        "sim": {
+            "dt": s.dt, "decimation": s.decimation, "policy_dt": s.policy_dt(),
+            "lambda_joint": s.lambda_joint, "settle_s": s.settle_s, "fall_depth": s.fall_depth,
+            "terrain_friction": s.terrain_friction, "solver_iterations": s.solver_iterations,
+        },
+        "task": {
+            "name": t.name,
+            "kind": match t.kind {
+                warl_sim::TaskKind::Goal => "goal",
+                warl_sim::TaskKind::Backflip => "backflip",
+                warl_sim::TaskKind::BarrelRoll => "barrel-roll",
+            },
+            "goal_distance": t.goal_distance, "stay_probability": t.stay_probability,
+            "episode_s": t.episode_s, "episode_steps": spec.episode_steps,
+            "success_position_m": t.success_position_m,
+            "success_orientation_deg": t.success_orientation_deg,
+            "success_rotation_deg": t.success_rotation_deg,
+            "success_height_m": t.success_height_m,
+            "reset_velocity_noise_m_s": t.reset_velocity_noise_m_s,
+        },
+        "terrain_boxes": boxes,
+        "obs": {"layout": layout, "prop_dim": prop, "priv_dim": priv_, "command_dim": COMMAND_DIM},
+        "start_rapier": {
+            "base_pos": [spec.start_p.x, spec.start_p.y, spec.start_p.z],
+            "base_quat_wxyz": [rot.w, rot.x, rot.y, rot.z],
+            "q": q,
+        },
+    }))
+}
+
+pub fn run(a: SceneArgs) -> Result<()> {
+    let mut v = scene_json(&a.robot, &a.task)?;
+    if a.open_loop {
+        let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
+        cfg.task.reset_velocity_noise_m_s = 0.0;
+        v["open_loop"] = serde_json::Value::Array(open_loop(&cfg)?);
+    }
+    println!("{}", serde_json::to_string(&v)?);
+    Ok(())
+}

@@ -1,0 +1,229 @@
+//! `warl export` end to end: the committed HurdleJump student and joint policy written as ONNX,
+//! loaded by tract (a real ONNX runtime, not warl's code), and run on 1000 random raw inputs
+//! against warl's own forward (`--samples`); the metadata a robot-side runner needs; and the
+//! errors for a file that is not a policy and a student without its normaliser.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use common::*;
+use tract_onnx::prelude::*;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn hurdle() -> PathBuf {
+    repo().join("results/hurdle-jump-go2")
+}
+
+fn student() -> PathBuf {
+    hurdle().join("student/cmd-r4task-h25")
+}
+
+/// `warl export` of `checkpoint` with 1000 samples; the .onnx path and the samples JSON.
+fn export(tmp: &TempDir, checkpoint: &Path, name: &str) -> (PathBuf, serde_json::Value) {
+    let out = tmp.join(format!("{name}.onnx"));
+    let samples = tmp.join(format!("{name}-samples.json"));
+    let task = hurdle().join("task.toml");
+    let r = warl(
+        &args(&[
+            "export",
+            "--checkpoint",
+            &checkpoint.display().to_string(),
+            "--task",
+            &task.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--samples",
+            "1000",
+            "--samples-out",
+            &samples.display().to_string(),
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(
+        r.status.success(),
+        "export failed: {}\n{}",
+        r.stdout,
+        r.stderr
+    );
+    (out, read_json(&samples))
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f32> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect()
+}
+
+/// Runs the file in tract on the samples' inputs; max |diff| of actions (relative to
+/// max(1, |a|): f32 rounding of a 512-wide sum) and of q_ref (absolute).
+fn tract_vs_warl(onnx: &Path, s: &serde_json::Value) -> (f32, f32) {
+    let names: Vec<String> = s["input_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap().to_string())
+        .collect();
+    let shapes: Vec<Vec<usize>> = s["input_shapes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| {
+            v.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_u64().unwrap() as usize)
+                .collect()
+        })
+        .collect();
+    let mut model = tract_onnx::onnx().model_for_path(onnx).unwrap();
+    let mut inputs = TVec::new();
+    for (i, (name, shape)) in names.iter().zip(&shapes).enumerate() {
+        model = model
+            .with_input_fact(i, f32::fact(shape.as_slice()).into())
+            .unwrap();
+        let data = floats(&s["inputs"][i]);
+        let t = Tensor::from_shape(shape, &data).unwrap();
+        inputs.push(t.into_tvalue());
+        assert_eq!(
+            model.input_outlets().unwrap().len(),
+            names.len(),
+            "inputs of the graph: {name}"
+        );
+    }
+    let plan = model.into_optimized().unwrap().into_runnable().unwrap();
+    let out = plan.run(inputs).unwrap();
+    let actions = out[0].to_plain_array_view::<f32>().unwrap();
+    let q_ref = out[1].to_plain_array_view::<f32>().unwrap();
+    let (want_a, want_q) = (floats(&s["actions"]), floats(&s["q_ref"]));
+    let n = s["n"].as_u64().unwrap() as usize;
+    let nj = s["num_joints"].as_u64().unwrap() as usize;
+    assert_eq!(actions.shape(), &[n, nj]);
+    assert_eq!(q_ref.shape(), &[n, nj]);
+    let da = actions
+        .iter()
+        .zip(&want_a)
+        .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+        .fold(0.0f32, f32::max);
+    let dq = q_ref
+        .iter()
+        .zip(&want_q)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    (da, dq)
+}
+
+#[test]
+fn the_student_runs_in_tract_as_in_warl() {
+    let tmp = TempDir::new("export-student");
+    let (onnx, s) = export(&tmp, &student(), "student");
+    assert_eq!(s["n"], 1000);
+    assert_eq!(
+        s["input_names"],
+        serde_json::json!(["o_prop_history", "command"])
+    );
+    let (da, dq) = tract_vs_warl(&onnx, &s);
+    eprintln!("student: max relative |diff| actions {da:e}, max |diff| q_ref {dq:e}");
+    assert!(da <= 1e-5, "actions differ by {da}");
+    assert!(dq <= 1e-5, "q_ref differs by {dq}");
+}
+
+#[test]
+fn the_joint_policy_runs_in_tract_as_in_warl_and_carries_its_metadata() {
+    let tmp = TempDir::new("export-teacher");
+    let (onnx, s) = export(&tmp, &hurdle(), "teacher");
+    assert_eq!(s["input_names"], serde_json::json!(["obs"]));
+    let (da, dq) = tract_vs_warl(&onnx, &s);
+    eprintln!("joint policy: max relative |diff| actions {da:e}, max |diff| q_ref {dq:e}");
+    assert!(da <= 1e-5, "actions differ by {da}");
+    assert!(dq <= 1e-5, "q_ref differs by {dq}");
+
+    // The metadata, read back with the protobuf messages the file was written with.
+    use onnx_protobuf::Message;
+    let m = onnx_protobuf::ModelProto::parse_from_bytes(&std::fs::read(&onnx).unwrap()).unwrap();
+    assert!(m
+        .opset_import
+        .iter()
+        .any(|o| o.domain.is_empty() && o.version >= 13));
+    let meta: std::collections::HashMap<_, _> = m
+        .metadata_props
+        .iter()
+        .map(|e| (e.key.as_str(), e.value.as_str()))
+        .collect();
+    for k in [
+        "warl.format",
+        "warl.version",
+        "policy",
+        "robot",
+        "task",
+        "obs_layout",
+        "joint_names",
+        "q_def",
+        "q_range",
+        "lambda_joint",
+        "kp",
+        "kd",
+        "dt",
+        "decimation",
+        "torque_limits",
+    ] {
+        assert!(meta.contains_key(k), "metadata lacks {k}: {meta:?}");
+    }
+    assert_eq!(meta["robot"], "go2");
+    assert_eq!(meta["policy"], "joint_policy");
+    let layout: Vec<serde_json::Value> = serde_json::from_str(meta["obs_layout"]).unwrap();
+    let total: u64 = layout.iter().map(|s| s["size"].as_u64().unwrap()).sum();
+    assert_eq!(total, 227, "obs_layout adds up to the observation");
+    let q_def: Vec<f32> = serde_json::from_str(meta["q_def"]).unwrap();
+    assert_eq!(q_def.len(), 12);
+}
+
+#[test]
+fn export_refuses_what_is_not_a_policy_and_a_student_without_normaliser() {
+    let tmp = TempDir::new("export-errors");
+    let out = tmp.join("x.onnx");
+    let run = |checkpoint: &Path| {
+        warl(
+            &args(&[
+                "export",
+                "--checkpoint",
+                &checkpoint.display().to_string(),
+                "--out",
+                &out.display().to_string(),
+                "--task",
+                "hurdle-jump",
+                "--robot",
+                "go2",
+            ]),
+            tmp.path(),
+            Duration::from_secs(60),
+        )
+    };
+    // A TOML file is no checkpoint.
+    let r = run(&hurdle().join("config.toml"));
+    assert!(!r.status.success());
+    assert!(r.stderr.contains("--checkpoint"), "{}", r.stderr);
+    assert!(r.stderr.contains("not a warl checkpoint"), "{}", r.stderr);
+    // A student whose student.json lost its normaliser.
+    let broken = tmp.join("student");
+    std::fs::create_dir_all(&broken).unwrap();
+    let mut meta = read_json(&student().join("student.json"));
+    meta.as_object_mut().unwrap().remove("normalizer");
+    std::fs::write(broken.join("student.json"), meta.to_string()).unwrap();
+    std::fs::copy(
+        student().join("student.safetensors"),
+        broken.join("student.safetensors"),
+    )
+    .unwrap();
+    let r = run(&broken);
+    assert!(!r.status.success());
+    assert!(r.stderr.contains("normalizer"), "{}", r.stderr);
+    assert!(!out.exists(), "nothing written on an error");
+}

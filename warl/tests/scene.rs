@@ -1,0 +1,65 @@
+//! `warl scene --open-loop`: the JSON a second simulator rebuilds a task from (sim2sim), read
+//! with warl's own parsers, and rapier's base heights under the open-loop scripts.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+#[test]
+fn the_scene_has_the_terrain_the_start_and_the_open_loop_heights() {
+    let tmp = TempDir::new("scene");
+    let r = warl(
+        &args(&[
+            "scene",
+            "--task",
+            "ledge-jump",
+            "--robot",
+            "go2",
+            "--open-loop",
+        ]),
+        tmp.path(),
+        Duration::from_secs(60),
+    );
+    assert!(r.status.success(), "{}", r.stderr);
+    let s: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(s["format"], "warl-scene-v1");
+    assert_eq!(s["task"]["name"], "ledge-jump");
+    assert_eq!(s["robot"]["joints"].as_array().unwrap().len(), 12);
+    assert!(s["robot"]["mjcf_text"]
+        .as_str()
+        .unwrap()
+        .contains("<mujoco"));
+    // The ledge: some box's top is 0.5 m high (configs/tasks/ledge-jump.toml).
+    let tops: Vec<f64> = s["terrain_boxes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["max"][2].as_f64().unwrap())
+        .collect();
+    assert!(tops.iter().any(|z| (z - 0.5).abs() < 1e-6), "{tops:?}");
+    // Settled near z* (0.30 m on the Go2).
+    let z0 = s["start_rapier"]["base_pos"][2].as_f64().unwrap();
+    assert!((z0 - 0.30).abs() < 0.03, "settled base {z0}");
+    let scripts = s["open_loop"].as_array().unwrap();
+    assert_eq!(scripts.len(), 2);
+    for o in scripts {
+        let h: Vec<f64> = o["base_height"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(h.len(), 50, "1 s at 50 Hz");
+        assert_eq!(o["q_ref"].as_array().unwrap().len(), 50);
+        let peak = h.iter().cloned().fold(f64::MIN, f64::max);
+        match o["name"].as_str().unwrap() {
+            // Standing keeps the settled height.
+            "stand" => assert!(h.iter().all(|z| (z - z0).abs() < 0.02), "{h:?}"),
+            // The extension after the crouch leaves the ground.
+            "crouch_jump" => assert!(peak > z0 + 0.1, "peak {peak}"),
+            n => panic!("unknown script {n}"),
+        }
+    }
+}
