@@ -82,6 +82,7 @@ pub async fn run(a: BenchIterationArgs) -> Result<()> {
             seed: None,
             iterations: Some(start + a.warmup + a.iterations),
             envs: Some(a.envs),
+            solver_iterations: None,
         },
         actors: Some(a.actors),
         resume: a.from.as_ref().map(|_| run.clone()),

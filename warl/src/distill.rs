@@ -134,6 +134,12 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let (task, robot) = teacher_task(&a)?;
     let mut env_cfg = EnvConfig::load(&robot, &task)?;
     crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;
+    // The teacher's physics (its run.json), as eval does.
+    crate::physics::apply(
+        &mut env_cfg,
+        None,
+        Some(&crate::eval::trained_in(&a.teacher)),
+    )?;
     let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
     let n = cfg.envs;
     let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;

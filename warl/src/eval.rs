@@ -62,6 +62,10 @@ pub struct EvalArgs {
     pub reset_velocity_noise: Option<f32>,
     #[arg(long)]
     pub json: bool,
+    /// rapier solver iterations (default: what the run, or a student's teacher, was trained
+    /// with, from its run.json).
+    #[arg(long)]
+    pub solver_iterations: Option<usize>,
     /// Write the first episode of robot 0 to this JSON-lines file, one line per policy step
     /// ([`TraceStep`]): joint targets, applied wrench, base height, contact phase (the
     /// paper's Fig. 4; draw it with `warl plot --trace FILE`). Teacher checkpoints only.
@@ -115,6 +119,8 @@ struct EvalReport {
     stochastic: bool,
     /// The task's start-velocity noise in effect (m/s, 0: every episode starts at rest).
     reset_velocity_noise_m_s: f32,
+    /// rapier solver iterations of this eval (the run's own unless --solver-iterations).
+    solver_iterations: usize,
     checkpoint_iteration: u64,
     /// A student's DAgger iterations (checkpoint_iteration is then its teacher's).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -200,6 +206,22 @@ pub fn load(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, Checkpo
         model.dims().obs_dim
     );
     Ok((model, norm, meta))
+}
+
+/// The run directory whose physics `checkpoint` was trained in: a run's own, or a student's
+/// teacher's (student.json `teacher`).
+pub fn trained_in(checkpoint: &Path) -> PathBuf {
+    if crate::distill::is_student(checkpoint) {
+        if let Ok((_, _, meta)) = crate::distill::load_student(checkpoint) {
+            return meta.teacher;
+        }
+    }
+    let latest = locate(checkpoint);
+    latest
+        .parent()
+        .and_then(|d| d.parent())
+        .unwrap_or(Path::new("."))
+        .to_path_buf()
 }
 
 /// The curriculum of the run that holds `checkpoint` (its `curriculum.json`, found next to
@@ -475,6 +497,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!((0.0..=1.0).contains(&a.alpha), "--alpha: must be in [0, 1]");
     let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
     override_reset_velocity_noise(&mut cfg, a.reset_velocity_noise)?;
+    crate::physics::apply(
+        &mut cfg,
+        a.solver_iterations,
+        Some(&trained_in(&a.checkpoint)),
+    )?;
+    let solver_iterations = cfg.sim.solver_iterations;
     let noise = cfg.task.reset_velocity_noise_m_s;
     let (mut reports, iteration, distill_iterations) = if crate::distill::is_student(&a.checkpoint)
     {
@@ -534,6 +562,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         replay_scale: a.replay,
         stochastic: a.stochastic,
         reset_velocity_noise_m_s: noise,
+        solver_iterations,
         checkpoint_iteration: iteration,
         distill_iterations,
         task: a.task.clone(),

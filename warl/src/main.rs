@@ -5,6 +5,7 @@ mod distill;
 mod eval;
 mod export;
 mod onnx;
+mod physics;
 mod plot;
 mod report;
 mod roles;

@@ -215,6 +215,10 @@ pub struct RunArgs {
     /// Envs per actor.
     #[arg(long)]
     pub envs: Option<usize>,
+    /// rapier solver iterations (default: what the run was trained with when it exists,
+    /// else configs/sim.toml or the robot file). Recorded in run.json.
+    #[arg(long)]
+    pub solver_iterations: Option<usize>,
 }
 
 /// Everything the roles derive from the files and flags.
@@ -260,7 +264,12 @@ impl RunArgs {
             }
             train.run.actors = a;
         }
-        let env = EnvConfig::load(&self.robot, &self.task)?;
+        let mut env = EnvConfig::load(&self.robot, &self.task)?;
+        crate::physics::apply(
+            &mut env,
+            self.solver_iterations,
+            Some(&self.runs_dir.join(&self.run)),
+        )?;
         let nj = env.robot.num_joints();
         let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
         let mode = train.curriculum.mode;
@@ -394,7 +403,10 @@ impl Plan {
             ));
         }
         let t = format!("{header}{}", toml::to_string_pretty(&train)?);
-        let meta = serde_json::json!({"robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims});
+        let meta = serde_json::json!({
+            "robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims,
+            "sim": {"solver_iterations": self.env.sim.solver_iterations},
+        });
         // Rewritten on every start, resumes included: a crash mid-write must not truncate
         // the run's record (distill and eval read run.json).
         for (name, bytes) in [
