@@ -108,6 +108,7 @@ LEARNER_STATS = {
     "dropped_batches": (_int, "u64"),
     "rejected_messages": (_int, "u64"),
     "live_actors": (lambda v: isinstance(v, list) and all(_id(a) for a in v), "list of actor ids"),
+    "quarantined_actors": (lambda v: isinstance(v, list) and all(_id(a) for a in v), "list of actor ids"),
     "reward_terms": (
         lambda v: isinstance(v, dict) and all(_str(k) and _num(x) for k, x in v.items()),
         "object name -> finite f32",

@@ -64,6 +64,9 @@ pub struct ActorConfig {
     pub curriculum_wait: Duration,
     /// Stop after this many iterations (None: until shutdown).
     pub max_iterations: Option<u64>,
+    /// Test only (`warl actor --test-scale-rewards`): multiply every reward sent by this
+    /// factor, a misbehaving host whose batches are finite but absurd. None in real runs.
+    pub test_scale_rewards: Option<f32>,
 }
 
 /// Totals of one actor run.
@@ -259,6 +262,9 @@ pub async fn run_actor(
                 )
             })
         })?;
+        if let Some(k) = cfg.test_scale_rewards {
+            batch.rewards.iter_mut().for_each(|r| *r *= k);
+        }
         last_version = Some((version, up.attempt));
         batch.times.policy_wait_s = policy_wait_s;
         batch.times.policy_load_s = policy_load_s;

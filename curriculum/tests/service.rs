@@ -34,6 +34,7 @@ fn stats(iteration: u64) -> LearnerStats {
         dropped_batches: 0,
         rejected_messages: 0,
         live_actors: vec![],
+        quarantined_actors: vec![],
         reward_terms: Default::default(),
     }
 }

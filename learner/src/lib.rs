@@ -15,6 +15,7 @@
 //! | [`student`] | [`Student`] pi_s(a \| o_prop), [`PropHistory`], [`DistillConfig`]: the teacher-student step (DAgger) |
 //! | [`bench`] | [`bench_ppo_step`]: one timed minibatch step |
 //! | [`tensorboard`] | TensorBoard event files mirroring `metrics.jsonl` |
+//! | [`quarantine`] | [`quarantine::Quarantine`]: dropping the batches of an actor whose rollouts alone make the update fail |
 //! | [`service`] | the learner role: versioned weights out, rollouts in, PPO, checkpoints, metrics |
 //! | `mlp`, `kernels`, `sgemm` | fused forward, hand-written backward, single-threaded matmul ([`single_threaded`]): a fast step |
 //! | [`alloc`] | [`tune_allocator`]: keep freed tensor buffers for reuse (no page faults per step) |
@@ -31,6 +32,7 @@ mod mlp;
 pub mod model;
 pub mod normalizer;
 pub mod ppo;
+pub mod quarantine;
 pub mod service;
 mod sgemm;
 mod st;

@@ -650,6 +650,20 @@ impl Ppo {
     /// Adaptive lr, grad clip and Adam with one minibatch's gradients.
     fn apply_gradients(&mut self, g: Gradients, wrench_active: bool) -> Result<StepStats> {
         let mut stats = g.stats;
+        // A loss that overflowed (rewards of 1e30 square to inf) still has finite, clippable
+        // gradients: stepping on them would train on garbage without any error.
+        for (what, v) in [
+            ("policy loss", stats.policy_loss),
+            ("value loss", stats.value_loss),
+            ("entropy", stats.entropy),
+            ("KL", stats.kl),
+        ] {
+            if !v.is_finite() {
+                return Err(LearnerError::InvalidInput(format!(
+                    "{what} is not finite (diverged or bad rollout); step skipped"
+                )));
+            }
+        }
         if self.config.schedule == Schedule::Adaptive {
             let lr = adaptive_learning_rate(self.learning_rate(), stats.kl, self.config.desired_kl);
             self.optimizer.set_learning_rate(lr);

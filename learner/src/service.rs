@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 use warl_bus::zenoh::Session;
 use warl_bus::{Latched, LiveSet, Qos, TypedSubscriber, ROLE_ACTOR, ROLE_LEARNER};
 use warl_proto::{keys, CurriculumState, LearnerStats, Limits, Phase, PolicyUpdate, RolloutBatch};
@@ -148,6 +148,9 @@ pub struct IterationMetrics {
     pub rejected_messages: u64,
     pub non_finite_resets: u64,
     pub actors: Vec<String>,
+    /// Actors whose batches are being dropped ([`crate::quarantine`]); absent in older files.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub quarantined_actors: Vec<String>,
     /// Per-term reward, mean per env step (names from Tables II-III).
     pub reward_terms: BTreeMap<String, f32>,
     pub wall_time_s: f64,
@@ -211,10 +214,11 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
     LearnerError::InvalidInput(format!("{}: {e}", path.display()))
 }
 
-/// Consecutive failed updates after which the learner gives up (with a checkpoint of the
-/// model before them): one unusable iteration is collected again, but an actor that keeps
-/// sending unusable batches (or a model that keeps diverging) stops the run, with the actors
-/// of each failed iteration named in the warnings.
+/// Consecutive failed updates no single actor explains after which the learner gives up (with
+/// a checkpoint of the model before them): one unusable iteration is collected again, and an
+/// actor whose batch alone fails the update is quarantined instead ([`crate::quarantine`]);
+/// a model that keeps diverging (or a lone actor that keeps sending unusable batches) stops
+/// the run, with the actors of each failed iteration named in the warnings.
 const MAX_FAILED_UPDATES: u32 = 3;
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
@@ -516,6 +520,7 @@ pub async fn run_learner(
     // version a second time): taking it under `max_policy_lag` would leave the run collecting
     // one version behind for good (seen after a long pause on LedgeJump).
     let mut used_version: HashMap<String, u64> = HashMap::new();
+    let mut quarantine = crate::quarantine::Quarantine::new();
 
     while iteration < cfg.max_iterations && !shutdown.load(Ordering::Relaxed) {
         let version = iteration;
@@ -554,7 +559,11 @@ pub async fn run_learner(
                 known_actors = actors.clone();
             }
             let have: Vec<&str> = batches.iter().map(|b| b.actor_id.as_str()).collect();
-            let all_in = !actors.is_empty() && actors.iter().all(|a| have.contains(&a.as_str()));
+            let healthy: Vec<&String> = actors
+                .iter()
+                .filter(|a| !quarantine.holds(a, iteration))
+                .collect();
+            let all_in = !healthy.is_empty() && healthy.iter().all(|a| have.contains(&a.as_str()));
             if all_in || first_at.is_some_and(|t| t.elapsed() >= cfg.rollout_timeout) {
                 break;
             }
@@ -577,6 +586,11 @@ pub async fn run_learner(
             decode_s += r.decode_s;
             let b = r.msg;
             let lag = version.saturating_sub(b.policy_version);
+            if quarantine.holds(&b.actor_id, iteration) {
+                dropped += 1;
+                debug!(actor = %b.actor_id, "dropped a batch of a quarantined actor");
+                continue;
+            }
             if b.policy_version > version
                 || lag > cfg.max_policy_lag
                 || b.obs_dim as usize != cfg.dims.obs_dim
@@ -642,8 +656,46 @@ pub async fn run_learner(
             Err(e) => {
                 ppo.undo(undo, &update.weights)?;
                 norm = norm_before;
-                failed_updates += 1;
                 dropped += batches.len() as u64;
+                // Whose rollouts are unusable? Each batch alone, on a copy that is undone.
+                let ids: Vec<String> = batches.iter().map(|b| b.actor_id.clone()).collect();
+                let culprits = if batches.len() > 1 {
+                    tokio::task::block_in_place(|| {
+                        let mut alone = Vec::with_capacity(batches.len());
+                        for b in &batches {
+                            let point = ppo.undo_point();
+                            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ version);
+                            let r =
+                                storage_from_batches(std::slice::from_ref(b), ppo.model(), &norm)
+                                    .and_then(|s| ppo.update(&s, &mut rng));
+                            ppo.undo(point, &update.weights)?;
+                            alone.push(r.is_err());
+                        }
+                        crate::Result::Ok(crate::quarantine::culprits(&ids, |i| alone[i]))
+                    })?
+                } else {
+                    Vec::new()
+                };
+                if !culprits.is_empty() {
+                    for a in &culprits {
+                        let until = quarantine.add(a, iteration);
+                        warn!(actor = %a, version, until_iteration = until, error = %e, "quarantined: this actor's rollouts alone make the update fail; its batches are dropped until then");
+                    }
+                    let live_now = live.live(ROLE_ACTOR);
+                    if !live_now.is_empty()
+                        && live_now.iter().all(|a| quarantine.holds(a, iteration))
+                    {
+                        wall0 += started.elapsed().as_secs_f64();
+                        checkpoint(&cfg, &ppo, &norm, iteration, wall0)?;
+                        return Err(LearnerError::InvalidInput(format!(
+                            "every live actor is quarantined ({}): no healthy actor left; checkpoint {iteration} written",
+                            quarantine.active(iteration).join(", ")
+                        )));
+                    }
+                    next_attempt = update.attempt + 1;
+                    continue;
+                }
+                failed_updates += 1;
                 let actors: Vec<&str> = batches.iter().map(|b| b.actor_id.as_str()).collect();
                 warn!(version, error = %e, ?actors, failed_updates, "update failed on this iteration's rollouts: undone, collecting the version again");
                 if failed_updates >= MAX_FAILED_UPDATES {
@@ -725,6 +777,7 @@ pub async fn run_learner(
             rejected_messages: rejected,
             non_finite_resets: nonfinite,
             actors: batches.iter().map(|b| b.actor_id.clone()).collect(),
+            quarantined_actors: quarantine.active(iteration),
             reward_terms: terms.clone(),
             wall_time_s: wall0 + started.elapsed().as_secs_f64(),
             timing: Some(IterationTiming {
@@ -774,6 +827,7 @@ pub async fn run_learner(
             dropped_batches: dropped,
             rejected_messages: rejected,
             live_actors: known_actors.clone(),
+            quarantined_actors: quarantine.active(iteration),
             reward_terms: terms,
         };
         match stats_msg.to_json() {

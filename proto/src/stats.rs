@@ -37,6 +37,10 @@ pub struct LearnerStats {
     /// Messages that failed decode/validation.
     pub rejected_messages: u64,
     pub live_actors: Vec<String>,
+    /// Actors whose batches the learner drops: their rollouts alone made an update fail
+    /// (absent from messages of older learners).
+    #[serde(default)]
+    pub quarantined_actors: Vec<String>,
     /// Per-term reward means.
     pub reward_terms: BTreeMap<String, f32>,
 }
@@ -62,6 +66,9 @@ impl LearnerStats {
         }
         for a in &self.live_actors {
             validate_id("live_actors", a)?;
+        }
+        for a in &self.quarantined_actors {
+            validate_id("quarantined_actors", a)?;
         }
         for (name, v) in &self.reward_terms {
             short("reward_terms.name", name, 256)?;

@@ -625,6 +625,7 @@ fn learner_stats_json() {
         dropped_batches: 0,
         rejected_messages: 3,
         live_actors: vec!["a0".into(), "a1".into()],
+        quarantined_actors: vec![],
         reward_terms: BTreeMap::from([("track".into(), 0.5), ("energy".into(), -0.1)]),
     };
     let json = s.to_json().unwrap();

@@ -79,6 +79,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
             wrench_penalty: true,
             curriculum_wait: Duration::from_secs(2),
             max_iterations: None,
+            test_scale_rewards: None,
         },
         stop.clone(),
     ));

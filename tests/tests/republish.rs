@@ -70,6 +70,7 @@ async fn learner_republishes_a_version_that_got_no_batch() {
             wrench_penalty: true,
             curriculum_wait: Duration::from_millis(100),
             max_iterations: None,
+            test_scale_rewards: None,
         },
         stop.clone(),
     ));

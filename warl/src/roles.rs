@@ -66,6 +66,10 @@ pub struct ActorArgs {
     pub id: Option<String>,
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Test only: multiply every reward this actor sends by this factor (finite but absurd
+    /// rollouts: the learner's quarantine test).
+    #[arg(long, hide = true)]
+    pub test_scale_rewards: Option<f32>,
 }
 
 fn progress(enabled: bool, total: u64, start: u64) -> ProgressBar {
@@ -311,6 +315,14 @@ pub async fn actor(a: ActorArgs) -> Result<()> {
     if let Some(t) = a.threads {
         anyhow::ensure!(t > 0, "--threads: must be at least 1");
         cfg.threads = t;
+    }
+    if let Some(k) = a.test_scale_rewards {
+        anyhow::ensure!(k.is_finite(), "--test-scale-rewards: must be finite");
+        warn!(
+            factor = k,
+            "test only: this actor scales every reward it sends"
+        );
+        cfg.test_scale_rewards = Some(k);
     }
     let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();

@@ -375,6 +375,7 @@ impl Plan {
             wrench_penalty: warl_curriculum::wrench_penalty_enabled(self.mode),
             curriculum_wait: Duration::from_secs_f64(self.train.run.curriculum_wait_s),
             max_iterations: None,
+            test_scale_rewards: None,
         }
     }
     /// Config snapshot written into the run directory.

@@ -1,7 +1,8 @@
 //! Router, learner, curriculum and two actors as separate OS processes on loopback (issue 3,
 //! "Tests"): one actor is killed (SIGKILL) mid-run and the learner goes on with the other;
 //! the learner is stopped and resumed under running actors; a hung actor (SIGSTOP) holds an
-//! iteration back at most `rollout_timeout_s`.
+//! iteration back at most `rollout_timeout_s`; an actor sending finite but absurd rollouts
+//! (`--test-scale-rewards 1e30`) is quarantined and the run goes on with the other.
 
 mod common;
 
@@ -385,4 +386,62 @@ fn a_hung_actor_delays_iterations_by_at_most_the_rollout_timeout() {
     stop_cleanly(&mut [&mut actor_a, &mut actor_b, &mut learner, &mut curriculum]);
     stop_cleanly(&mut [&mut router]);
     eprintln!("hung-actor test: {:?}", t0.elapsed());
+}
+
+#[test]
+fn an_actor_sending_absurd_rollouts_is_quarantined_and_the_run_goes_on() {
+    let t0 = Instant::now();
+    let r = Roles::new("multiprocess-quarantine", 5.0);
+    let mut router = r.router();
+    let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
+    let mut learner = r.spawn("learner", "learner", &[]);
+    let mut good = r.spawn("actor-good", "actor", &["--id", "actor-good"]);
+    // Finite rewards of 1e30: every decoder accepts them, the update overflows on them.
+    let mut bad = r.spawn(
+        "actor-bad",
+        "actor",
+        &["--id", "actor-bad", "--test-scale-rewards", "1e30"],
+    );
+    // Past the failure: iterations with the good actor alone, the bad one named as
+    // quarantined (the learner would have stopped after 3 failed updates before).
+    wait_for(
+        "four iterations after the quarantine",
+        Duration::from_secs(90),
+        &mut [
+            &mut router,
+            &mut learner,
+            &mut curriculum,
+            &mut good,
+            &mut bad,
+        ],
+        || {
+            r.metrics()
+                .iter()
+                .filter(|m| m["quarantined_actors"] == serde_json::json!(["actor-bad"]))
+                .count()
+                >= 4
+        },
+    );
+    let m = r.metrics();
+    assert_in_order(&m);
+    for x in &m {
+        assert!(
+            !actors_of(x).contains(&"actor-bad".to_string()),
+            "no update used the bad actor's batches: {x}"
+        );
+    }
+    let learner_log = learner.stderr_text() + &learner.stdout_text();
+    assert!(
+        learner_log.contains("quarantined"),
+        "the learner logs the quarantine:\n{}",
+        learner.log_tail(30)
+    );
+    stop_cleanly(&mut [
+        &mut good,
+        &mut bad,
+        &mut learner,
+        &mut curriculum,
+        &mut router,
+    ]);
+    eprintln!("quarantine test: {:?}", t0.elapsed());
 }
