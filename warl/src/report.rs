@@ -13,7 +13,7 @@ use crate::train::BusArgs;
 #[derive(Args)]
 pub struct PlotArgs {
     /// Run directory (holding metrics.jsonl), or a run name under --runs-dir.
-    #[arg(required_unless_present = "trace")]
+    #[arg(required_unless_present_any = ["trace", "compare"])]
     pub run: Option<PathBuf>,
     #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
@@ -25,6 +25,11 @@ pub struct PlotArgs {
     /// over the episode (the paper's Fig. 4).
     #[arg(long, conflicts_with = "run")]
     pub trace: Option<PathBuf>,
+    /// Draw these runs side by side instead (the paper's Fig. 5 [a-f]-1): per run, success
+    /// rate and mean episode return over iterations with alpha, whose steps are the decays.
+    /// Writes --out (default `compare.png`).
+    #[arg(long, num_args = 1.., conflicts_with_all = ["run", "trace"])]
+    pub compare: Vec<PathBuf>,
 }
 
 pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
@@ -51,9 +56,80 @@ pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
     Ok(out)
 }
 
+/// Mean of `v` over a trailing window of `w` points (the first points over what there is).
+fn trailing_mean(v: &[f64], w: usize) -> Vec<f64> {
+    let mut out = Vec::with_capacity(v.len());
+    let mut sum = 0.0;
+    for i in 0..v.len() {
+        sum += v[i];
+        if i >= w {
+            sum -= v[i - w];
+        }
+        out.push(sum / (i + 1).min(w) as f64);
+    }
+    out
+}
+
+/// `warl plot --compare DIR...`: one panel per run.
+fn plot_compare(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
+    let mut charts = Vec::new();
+    for dir in dirs {
+        let m = read_metrics(dir)?;
+        anyhow::ensure!(!m.is_empty(), "{}: no iterations recorded", dir.display());
+        let it: Vec<f64> = m.iter().map(|x| x.iteration as f64).collect();
+        let succ = trailing_mean(
+            &m.iter().map(|x| x.success_rate as f64).collect::<Vec<_>>(),
+            20,
+        );
+        let ret: Vec<f64> = m.iter().map(|x| x.mean_episode_return as f64).collect();
+        let ret = trailing_mean(&ret, 20);
+        let top = ret.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-9);
+        let pts = |v: &[f64]| it.iter().copied().zip(v.iter().copied()).collect();
+        let decays = m.windows(2).filter(|w| w[1].alpha < w[0].alpha).count();
+        let last = m.last().map_or(1.0, |x| x.alpha);
+        let name = dir
+            .file_name()
+            .map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into());
+        charts.push((
+            format!("{name}: {decays} decays, alpha {last:.3}"),
+            "iteration",
+            "",
+            vec![
+                Series {
+                    label: "success rate (20-it mean)".into(),
+                    points: pts(&succ),
+                },
+                Series {
+                    label: format!("episode return / {top:.2}"),
+                    points: pts(&ret.iter().map(|r| r / top).collect::<Vec<_>>()),
+                },
+                Series {
+                    label: "alpha".into(),
+                    points: m
+                        .iter()
+                        .map(|x| (x.iteration as f64, x.alpha as f64))
+                        .collect(),
+                },
+            ],
+            true,
+            false,
+        ));
+    }
+    let path = out.map_or_else(|| PathBuf::from("compare.png"), Path::to_path_buf);
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d)?;
+    }
+    grid(&path, charts.len().min(3), &charts)?;
+    println!("{}", serde_json::json!({"compare": path, "runs": dirs}));
+    Ok(())
+}
+
 pub fn plot(a: PlotArgs) -> Result<()> {
     if let Some(trace) = &a.trace {
         return plot_trace(trace, a.out.as_deref());
+    }
+    if !a.compare.is_empty() {
+        return plot_compare(&a.compare, a.out.as_deref());
     }
     let run = a.run.clone().context("RUN: a run directory or name")?;
     let dir = if run.join("metrics.jsonl").exists() {
