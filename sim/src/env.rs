@@ -159,6 +159,13 @@ pub struct EpisodeReport {
     /// Highest torso (base) height above the world floor at a policy step, m: the physics
     /// behind a HurdleJump success (the hurdle is 0.5 m; the Go2 stands at ~0.3 m).
     pub peak_base_height_m: f32,
+    /// IslandTraverse: policy steps that ended with a foot on a foothold, and how many
+    /// separate times a foot came down on one (None on other terrains).
+    pub foothold_steps: Option<u32>,
+    pub foothold_touchdowns: Option<u32>,
+    /// Dynamic tasks: the rotation about the task axis at the end of the episode (rad;
+    /// Backflip's pitch, BarrelRoll's roll), None for goal tasks.
+    pub rotation_rad: Option<f32>,
     /// Body-frame wrench applied at each step, kept for successful Joint+Wrench episodes
     /// (the curriculum's saved-wrench input, Sec. III-D).
     pub wrench: Option<Vec<[f32; 6]>>,
@@ -175,6 +182,14 @@ pub struct Env {
     theta: f32,
     ret: f32,
     peak_z: f32,
+    /// Foothold counters of this episode (see [`EpisodeReport::foothold_steps`]) and whether
+    /// a foot was on a foothold after the last step.
+    foothold_steps: u32,
+    foothold_touchdowns: u32,
+    on_foothold: bool,
+    /// What the reports carry: foothold counts (island terrain), the rotation (dynamic task).
+    has_footholds: bool,
+    dynamic: bool,
     wrench_log: Vec<[f32; 6]>,
     q: Vec<f32>,
     qd: Vec<f32>,
@@ -223,6 +238,11 @@ impl Env {
             theta: 0.0,
             ret: 0.0,
             peak_z: f32::NEG_INFINITY,
+            foothold_steps: 0,
+            foothold_touchdowns: 0,
+            on_foothold: false,
+            has_footholds: !spec.terrain.footholds.is_empty(),
+            dynamic: spec.cfg.task.kind.is_dynamic(),
             wrench_log: Vec::new(),
             q: q_def.clone(),
             qd: vec![0.0; n],
@@ -282,6 +302,11 @@ impl Env {
         self.theta = 0.0;
         self.ret = 0.0;
         self.peak_z = f32::NEG_INFINITY;
+        (
+            self.foothold_steps,
+            self.foothold_touchdowns,
+            self.on_foothold,
+        ) = (0, 0, false);
         self.wrench_log.clear();
         self.target = spec.sample_target(&mut self.rng);
         self.perturb_start(spec);
@@ -378,6 +403,12 @@ impl Env {
         let wrench = self.wrench_for(spec, source, wrench_action);
         self.simulate(spec, &q_ref, wrench);
         self.q_ref = q_ref;
+        if !spec.terrain.footholds.is_empty() {
+            let on = self.rw.feet_on_footholds() > 0;
+            self.foothold_steps += on as u32;
+            self.foothold_touchdowns += (on && !self.on_foothold) as u32;
+            self.on_foothold = on;
+        }
         if matches!(source, WrenchSource::Policy { .. }) {
             self.wrench_log.push(wrench.to_array());
         }
@@ -459,6 +490,9 @@ impl Env {
             non_finite,
             ret: self.ret,
             peak_base_height_m: self.peak_z,
+            foothold_steps: self.has_footholds.then_some(self.foothold_steps),
+            foothold_touchdowns: self.has_footholds.then_some(self.foothold_touchdowns),
+            rotation_rad: self.dynamic.then_some(self.theta),
             wrench: (success && !self.wrench_log.is_empty())
                 .then(|| std::mem::take(&mut self.wrench_log)),
         })

@@ -43,6 +43,8 @@ pub struct RobotHandles {
     pub foot_colliders: Vec<ColliderHandle>,
     /// Robot colliders that are not feet: their terrain contacts count as collisions.
     pub link_colliders: Vec<ColliderHandle>,
+    /// The terrain's foothold colliders (IslandTraverse; empty elsewhere).
+    pub foothold_colliders: Vec<ColliderHandle>,
     pub total_mass: f32,
 }
 
@@ -267,11 +269,16 @@ impl RobotWorld {
                 world.colliders[c].set_collision_groups(robot_groups);
             }
         }
-        terrain.insert(
+        let terrain_colliders = terrain.insert(
             &mut world.colliders,
             InteractionGroups::new(TERRAIN_GROUP, ROBOT_GROUP, InteractionTestMode::And),
             sim.terrain_friction,
         );
+        let foothold_colliders = terrain
+            .footholds
+            .iter()
+            .map(|&i| terrain_colliders[i])
+            .collect();
 
         let handles = Arc::new(RobotHandles {
             torso,
@@ -279,6 +286,7 @@ impl RobotWorld {
             joints,
             foot_colliders,
             link_colliders,
+            foothold_colliders,
             total_mass,
         });
         let mut rw = Self {
@@ -478,6 +486,21 @@ impl RobotWorld {
     /// Number of feet touching the terrain (0: the robot is in the air).
     pub fn foot_contacts(&self) -> u32 {
         self.touching(&self.handles.foot_colliders)
+    }
+
+    /// Number of feet touching a foothold (IslandTraverse's islands; 0 on other terrains).
+    pub fn feet_on_footholds(&self) -> u32 {
+        let np = &self.world.narrow_phase;
+        let h = &self.handles;
+        h.foot_colliders
+            .iter()
+            .filter(|f| {
+                h.foothold_colliders.iter().any(|i| {
+                    np.contact_pair(**f, *i)
+                        .is_some_and(|p| p.has_any_active_contact())
+                })
+            })
+            .count() as u32
     }
 
     /// Number of non-foot robot colliders touching the terrain (N_contact of Tables II-III).

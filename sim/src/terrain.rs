@@ -36,6 +36,9 @@ impl TerrainBox {
 #[derive(Debug, Clone)]
 pub struct Terrain {
     pub boxes: Vec<TerrainBox>,
+    /// Indices into `boxes` of IslandTraverse's footholds (empty on other terrains), so that
+    /// an eval can count the steps taken on them.
+    pub footholds: Vec<usize>,
 }
 
 /// Floor extent of the obstacle terrains: the robot starts at the origin facing +x.
@@ -53,6 +56,7 @@ impl Terrain {
             reason: reason.into(),
         };
         let floor = |x0: f32, x1: f32| TerrainBox::new((x0, x1), (-Y_HALF, Y_HALF), (-SLAB, 0.0));
+        let mut foothold_boxes = Vec::new();
         let boxes = match cfg {
             TerrainConfig::Flat { half_extent } => {
                 if !(*half_extent > 0.5 && half_extent.is_finite()) {
@@ -124,12 +128,16 @@ impl Terrain {
                         return Err(bad("footholds", "every foothold must lie inside the gap"));
                     }
                     let s = foothold_size / 2.0;
+                    foothold_boxes.push(b.len());
                     b.push(TerrainBox::new((x - s, x + s), (-s, s), (-depth, 0.0)));
                 }
                 b
             }
         };
-        Ok(Self { boxes })
+        Ok(Self {
+            boxes,
+            footholds: foothold_boxes,
+        })
     }
 
     fn check_gap(start: f32, width: f32, depth: f32) -> Result<(), (&'static str, &'static str)> {
@@ -168,7 +176,14 @@ impl Terrain {
     }
 
     /// Inserts the boxes as fixed colliders (no rigid body needed for static geometry).
-    pub fn insert(&self, colliders: &mut ColliderSet, groups: InteractionGroups, friction: f32) {
+    /// Adds every box as a fixed collider; returns their handles in box order.
+    pub fn insert(
+        &self,
+        colliders: &mut ColliderSet,
+        groups: InteractionGroups,
+        friction: f32,
+    ) -> Vec<ColliderHandle> {
+        let mut handles = Vec::with_capacity(self.boxes.len());
         for b in &self.boxes {
             let half = Vector::new(
                 (b.max[0] - b.min[0]) / 2.0,
@@ -180,13 +195,16 @@ impl Terrain {
                 (b.max[1] + b.min[1]) / 2.0,
                 (b.max[2] + b.min[2]) / 2.0,
             );
-            colliders.insert(
-                ColliderBuilder::cuboid(half.x, half.y, half.z)
-                    .translation(centre)
-                    .friction(friction)
-                    .collision_groups(groups)
-                    .build(),
+            handles.push(
+                colliders.insert(
+                    ColliderBuilder::cuboid(half.x, half.y, half.z)
+                        .translation(centre)
+                        .friction(friction)
+                        .collision_groups(groups)
+                        .build(),
+                ),
             );
         }
+        handles
     }
 }

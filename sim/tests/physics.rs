@@ -465,3 +465,35 @@ fn peak_base_height_is_the_stand_height_or_the_ballistic_apex() {
         "centre of mass rose {rise} m: the push alone gives 0.392 m"
     );
 }
+
+/// The foothold counter (IslandTraverse's eval): feet resting on a box marked as a foothold
+/// count, feet on an unmarked one do not. Here the flat floor itself is marked.
+#[test]
+fn feet_on_a_marked_foothold_are_counted() {
+    use warl_sim::physics::RobotWorld;
+    use warl_sim::terrain::Terrain;
+    let c = cfg("go2", JointModel::Impulse);
+    let q_def = c.robot.q_def.clone();
+    let flat = Terrain::new(&warl_sim::config::TerrainConfig::Flat { half_extent: 5.0 }).unwrap();
+    let marked = Terrain {
+        footholds: vec![0],
+        ..flat.clone()
+    };
+    for (terrain, want_feet) in [(&flat, false), (&marked, true)] {
+        let mut rw = RobotWorld::build(&c.robot, &c.sim, terrain, &q_def).unwrap();
+        for _ in 0..100 {
+            rw.step();
+        }
+        let on = rw.feet_on_footholds();
+        assert!(rw.foot_contacts() > 0, "the robot stands on the floor");
+        if want_feet {
+            assert_eq!(
+                on,
+                rw.foot_contacts(),
+                "every foot on the floor is on the foothold"
+            );
+        } else {
+            assert_eq!(on, 0);
+        }
+    }
+}

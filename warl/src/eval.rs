@@ -112,6 +112,13 @@ struct EvalReport {
     /// episodes and the failed ones: a success that never rose above the obstacle would be
     /// a physics bug, not a jump.
     peak_base_height_m: PeakHeights,
+    /// Dynamic tasks (Backflip, BarrelRoll): the rotation about the task axis at the end of
+    /// each goal episode (deg), over the successes and the failures (Table III judges it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    rotation_deg: Option<PeakHeights>,
+    /// IslandTraverse: how the goal episodes used the two footholds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    footholds: Option<FootholdUse>,
     alpha: f32,
     /// Scale of the replayed saved wrench, when --replay was given.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -129,6 +136,19 @@ struct EvalReport {
     robot: String,
 }
 
+/// Foothold use over the goal episodes (IslandTraverse): does the policy step on the islands,
+/// or clear the gap in one jump (the paper's observed behaviour)?
+#[derive(Serialize, Debug, PartialEq)]
+struct FootholdUse {
+    /// Mean separate touchdowns of a foot on a foothold per goal episode.
+    touchdowns_per_episode: f64,
+    /// Mean policy steps ending with a foot on a foothold per goal episode.
+    steps_per_episode: f64,
+    /// Share of the goal episodes, and of the successful ones, with at least one touchdown.
+    episodes_touching: f64,
+    successes_touching: Option<f64>,
+}
+
 #[derive(Serialize, Debug, PartialEq)]
 struct PeakHeights {
     goal_success: Option<Stats>,
@@ -140,6 +160,46 @@ struct Stats {
     min: f64,
     mean: f64,
     max: f64,
+}
+
+/// The goal episodes' final rotation (deg), successes and failures; None for goal tasks.
+fn rotation_deg(reports: &[EpisodeReport]) -> Option<PeakHeights> {
+    let goal: Vec<&EpisodeReport> = reports.iter().filter(|r| !r.stay_in_place).collect();
+    if goal.iter().all(|r| r.rotation_rad.is_none()) {
+        return None;
+    }
+    let of = |ok: bool| {
+        stats(
+            goal.iter()
+                .filter(|r| r.success == ok)
+                .filter_map(|r| r.rotation_rad.map(f32::to_degrees)),
+        )
+    };
+    Some(PeakHeights {
+        goal_success: of(true),
+        goal_failure: of(false),
+    })
+}
+
+/// How the goal episodes used the footholds; None on terrains without them.
+fn foothold_use(reports: &[EpisodeReport]) -> Option<FootholdUse> {
+    let goal: Vec<(u32, u32, bool)> = reports
+        .iter()
+        .filter(|r| !r.stay_in_place)
+        .filter_map(|r| Some((r.foothold_touchdowns?, r.foothold_steps?, r.success)))
+        .collect();
+    if goal.is_empty() {
+        return None;
+    }
+    let n = goal.len() as f64;
+    let wins: Vec<_> = goal.iter().filter(|g| g.2).collect();
+    Some(FootholdUse {
+        touchdowns_per_episode: goal.iter().map(|g| g.0 as f64).sum::<f64>() / n,
+        steps_per_episode: goal.iter().map(|g| g.1 as f64).sum::<f64>() / n,
+        episodes_touching: goal.iter().filter(|g| g.0 > 0).count() as f64 / n,
+        successes_touching: (!wins.is_empty())
+            .then(|| wins.iter().filter(|g| g.0 > 0).count() as f64 / wins.len() as f64),
+    })
 }
 
 /// Min, mean and max of the finite values (None when there are none).
@@ -558,6 +618,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
                     .map(|r| r.peak_base_height_m),
             ),
         },
+        rotation_deg: rotation_deg(&reports),
+        footholds: foothold_use(&reports),
         alpha: a.alpha,
         replay_scale: a.replay,
         stochastic: a.stochastic,

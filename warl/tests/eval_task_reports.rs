@@ -1,0 +1,83 @@
+//! What `warl eval` adds per task (issue 16): Backflip's achieved rotation (`rotation_deg`) and
+//! IslandTraverse's foothold use (`footholds`), on short real training runs of each task.
+
+mod common;
+
+use std::time::Duration;
+
+use common::*;
+
+fn train_and_eval(tmp: &TempDir, task: &str) -> serde_json::Value {
+    let cfg = train_config(tmp.path(), "train.toml", &small_nets());
+    let runs = tmp.join("runs");
+    let r = warl(
+        &args(&[
+            "train",
+            "--run",
+            task,
+            "--runs-dir",
+            &runs.display().to_string(),
+            "--config",
+            &cfg.display().to_string(),
+            "--task",
+            task,
+            "--robot",
+            "go2",
+            "--iterations",
+            "2",
+            "--envs",
+            "4",
+            "--actors",
+            "1",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(90),
+    );
+    assert!(r.status.success(), "train {task}: {}", r.stderr);
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &runs.join(task).display().to_string(),
+            "--task",
+            task,
+            "--robot",
+            "go2",
+            "--episodes",
+            "20",
+            "--envs",
+            "20",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(90),
+    );
+    assert!(r.status.success(), "eval {task}: {}", r.stderr);
+    serde_json::from_str(r.stdout.trim()).unwrap()
+}
+
+#[test]
+fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
+    let tmp = TempDir::new("eval-task-reports");
+    let j = train_and_eval(&tmp, "backflip");
+    let rot = &j["rotation_deg"];
+    assert!(rot.is_object(), "{j}");
+    // An untrained policy does not flip: every goal episode fails, with a finite rotation.
+    let fail = &rot["goal_failure"];
+    for k in ["min", "mean", "max"] {
+        assert!(fail[k].as_f64().unwrap().is_finite(), "{rot}");
+    }
+    assert!(
+        j.get("footholds").is_none(),
+        "no footholds on the backflip floor: {j}"
+    );
+
+    let j = train_and_eval(&tmp, "island-traverse");
+    let f = &j["footholds"];
+    assert!(f.is_object(), "{j}");
+    let share = f["episodes_touching"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&share), "{f}");
+    assert!(f["touchdowns_per_episode"].as_f64().unwrap() >= 0.0, "{f}");
+    assert!(j.get("rotation_deg").is_none(), "{j}");
+}
