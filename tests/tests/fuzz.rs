@@ -180,7 +180,7 @@ fn episode(env: u32) -> EpisodeReport {
     EpisodeReport {
         env,
         task: "hurdle-jump".into(),
-        success: env % 2 == 0,
+        success: env.is_multiple_of(2),
         length: 100 + env,
         stay_in_place: false,
         terminated: false,
