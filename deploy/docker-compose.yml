@@ -1,7 +1,9 @@
 # A local warl cluster: one Zenoh router, the learner, the curriculum and N actors.
 #
-#   deploy/build-scratch-image.sh            # or: docker build -f deploy/Dockerfile -t warl:local .
-#   cd deploy && docker compose up -d --scale actor=2      # (v1 CLI: docker-compose ...)
+#   cd deploy && docker compose up --build -d --scale actor=2   # (v1 CLI: docker-compose ...)
+#     builds warl:local from deploy/Dockerfile (the router service's `build:`; every role runs
+#     that image). Without a registry: deploy/build-scratch-image.sh first, then `up` without
+#     --build uses the prebuilt warl:local and pulls nothing.
 #   docker compose up -d --scale actor=4 --no-recreate     # more actors mid-run
 #   docker compose logs -f learner
 #
@@ -43,6 +45,10 @@ x-bus-probe: &bus-probe
 services:
   router:
     <<: *warl
+    # One build for all: the other roles run the image this one tags (WARL_IMAGE).
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile
     command: ["router", "--zenoh-config", "/zenoh/router.json5"]
     volumes:
       - ./zenoh:/zenoh:ro
