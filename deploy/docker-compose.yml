@@ -31,12 +31,11 @@ x-warl: &warl
     driver: json-file
     options: { max-size: "20m", max-file: "3" }
 
-# The image has no shell, so probes run the binary itself. `warl watch --count 1` opens a
-# Zenoh session through the router and waits for the run's latched curriculum state: healthy
-# means "this container reaches the router and the run's curriculum is up". It is not a
-# liveness probe of the role's own process (that needs a probe subcommand; see README).
-x-bus-probe: &bus-probe
-  test: ["CMD", "/warl", "watch", "--run", "${WARL_RUN:-default}", "--connect", "tcp/router:7447", "--count", "1"]
+# The image has no shell, so health checks run the binary itself: `warl probe` finds the
+# role's own liveliness token on the bus (learner and curriculum: id 0; an actor: an id of its
+# container's hostname, `<hostname>-<pid>`), so "healthy" means this role's process is up and
+# reaches the router.
+x-probe: &probe
   interval: 30s
   timeout: 15s
   retries: 3
@@ -81,7 +80,9 @@ services:
       - runs:/runs
       - ./zenoh:/zenoh:ro
       - ${WARL_TRAIN_CONFIG:-../configs/train/default.toml}:/config/train.toml:ro
-    healthcheck: *bus-probe
+    healthcheck:
+      <<: *probe
+      test: ["CMD", "/warl", "probe", "--run", "${WARL_RUN:-default}", "--role", "learner", "--id", "0", "--connect", "tcp/router:7447"]
     # A learner that finished its iterations exits 0 and stays down; a crash restarts it.
     restart: on-failure
 
@@ -105,7 +106,9 @@ services:
       - runs:/runs
       - ./zenoh:/zenoh:ro
       - ${WARL_TRAIN_CONFIG:-../configs/train/default.toml}:/config/train.toml:ro
-    healthcheck: *bus-probe
+    healthcheck:
+      <<: *probe
+      test: ["CMD", "/warl", "probe", "--run", "${WARL_RUN:-default}", "--role", "curriculum", "--id", "0", "--connect", "tcp/router:7447"]
 
   # Scale with `--scale actor=N`: no container_name, and the actor id defaults to
   # <container hostname>-<pid>, unique per container.
@@ -127,7 +130,9 @@ services:
       - ./zenoh:/zenoh:ro
       - ${WARL_TRAIN_CONFIG:-../configs/train/default.toml}:/config/train.toml:ro
     stop_grace_period: 20s
-    healthcheck: *bus-probe
+    healthcheck:
+      <<: *probe
+      test: ["CMD", "/warl", "probe", "--run", "${WARL_RUN:-default}", "--role", "actor", "--this-host", "--connect", "tcp/router:7447"]
 
 networks:
   warl: {}

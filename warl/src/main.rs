@@ -7,6 +7,7 @@ mod export;
 mod onnx;
 mod physics;
 mod plot;
+mod probe;
 mod report;
 mod roles;
 mod scene;
@@ -58,6 +59,8 @@ enum Cmd {
     Distill(distill::DistillArgs),
     /// PNG learning curves of a run (reward, success, alpha, per-term rewards, steps/s).
     Plot(report::PlotArgs),
+    /// Exit 0 when a role's process is alive on the bus (its liveliness token): a health check.
+    Probe(probe::ProbeArgs),
     /// Print a run's telemetry topics live (curriculum state, learner stats).
     Watch(report::WatchArgs),
 }
@@ -205,6 +208,7 @@ fn main() -> Result<()> {
         Cmd::Distill(a) => distill::run(a),
         Cmd::Plot(a) => report::plot(a),
         Cmd::Watch(a) => rt()?.block_on(report::watch(a)),
+        Cmd::Probe(a) => rt()?.block_on(probe::probe(a)),
     }
 }
 

@@ -288,22 +288,28 @@ pub async fn curriculum(a: CurriculumArgs) -> Result<()> {
     Ok(())
 }
 
+/// This host's name as an id part (`/etc/hostname`, id characters only; `actor` if none): the
+/// first half of an actor's default id `<host>-<pid>`, which `warl probe --this-host` matches.
+pub fn host_name() -> String {
+    let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default();
+    let host: String = host
+        .trim()
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .collect();
+    if host.is_empty() {
+        "actor".into()
+    } else {
+        host
+    }
+}
+
 pub async fn actor(a: ActorArgs) -> Result<()> {
     let plan = a.run.plan(None)?;
     let id = match &a.id {
         Some(i) => i.clone(),
         None => {
-            let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "actor".into());
-            let host: String = host
-                .trim()
-                .chars()
-                .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
-                .collect();
-            format!(
-                "{}-{}",
-                if host.is_empty() { "actor" } else { &host },
-                std::process::id()
-            )
+            format!("{}-{}", host_name(), std::process::id())
         }
     };
     warl_proto::keys::validate_id("actor", &id).map_err(|e| anyhow::anyhow!("--id: {e}"))?;

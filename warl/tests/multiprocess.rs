@@ -445,3 +445,39 @@ fn an_actor_sending_absurd_rollouts_is_quarantined_and_the_run_goes_on() {
     ]);
     eprintln!("quarantine test: {:?}", t0.elapsed());
 }
+
+#[test]
+fn probe_finds_a_live_role_and_fails_for_a_missing_one() {
+    let r = Roles::new("multiprocess-probe", 5.0);
+    let mut router = r.router();
+    let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
+    let mut actor = r.spawn("actor-x", "actor", &["--id", "actor-x"]);
+    let probe = |extra: &[&str]| {
+        let mut a = vec!["probe", "--run", "mp", "--connect", &r.endpoint];
+        a.extend_from_slice(extra);
+        warl(&args(&a), r.tmp.path(), Duration::from_secs(30))
+    };
+    let ok = probe(&["--role", "curriculum", "--id", "0", "--timeout-s", "15"]);
+    assert!(ok.status.success(), "{}\n{}", ok.stdout, ok.stderr);
+    let j: serde_json::Value = serde_json::from_str(ok.stdout.trim()).unwrap();
+    assert_eq!(j["alive"], true, "{j}");
+    let ok = probe(&["--role", "actor", "--id", "actor-x", "--timeout-s", "15"]);
+    assert!(ok.status.success(), "{}", ok.stderr);
+    // No learner was started: the probe says so, within its timeout, with a non-zero exit.
+    let t = Instant::now();
+    let missing = probe(&["--role", "learner", "--id", "0", "--timeout-s", "1"]);
+    assert!(!missing.status.success());
+    assert!(
+        missing.stderr.contains("no live learner"),
+        "{}",
+        missing.stderr
+    );
+    assert!(t.elapsed() < Duration::from_secs(20));
+    let bad = probe(&["--role", "router"]);
+    assert!(
+        !bad.status.success() && bad.stderr.contains("--role"),
+        "{}",
+        bad.stderr
+    );
+    stop_cleanly(&mut [&mut actor, &mut curriculum, &mut router]);
+}
