@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Access control, tested: a Zenoh 1.10 router configured from deploy/zenoh/router-acl.json5
+# Access control, tested: `warl router` configured from deploy/zenoh/router-acl.json5
 # (user/password authentication + access_control), with a credentials file generated here,
 # and clients logging in as learner / actor / dashboard (eclipse-zenoh, Python):
 #   - actor publishing on warl/<run>/policy      -> refused (no subscriber receives it)
@@ -10,9 +10,10 @@
 #   - a wrong password                           -> the session cannot open
 # Exit 0 when all hold.
 #
-# The router runs inside the Python process (zenoh-python has auth_usrpwd built in). The warl
-# binary now builds zenoh with auth_usrpwd and transport_tls too, but `warl router` with these
-# files is not yet covered by this test.
+# The router is warl's own (`warl router --zenoh-config`, the file's access control and
+# authentication as deployed; only the credentials path and the listen port are this test's).
+#   scripts/acl-test.sh                          # builds target/release/warl if needed
+#   WARL_BIN=/path/to/warl scripts/acl-test.sh
 #   PYTHON=/path/to/python scripts/acl-test.sh   # an interpreter that has zenoh 1.10
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,8 +35,17 @@ if [[ -z "${PYTHON:-}" ]]; then
     fi
 fi
 
+if [[ -z "${WARL_BIN:-}" ]]; then
+    cargo build --release -p warl
+    WARL_BIN=$root/target/release/warl
+fi
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-acl.XXXXXX")
-trap 'rm -rf "$tmp"' EXIT
+router_pid=''
+cleanup() {
+    [[ -n $router_pid ]] && kill "$router_pid" 2>/dev/null && wait "$router_pid" 2>/dev/null
+    rm -rf "$tmp"
+}
+trap cleanup EXIT
 # Random passwords, one user per role (the format zenoh's usrpwd dictionary_file expects).
 pw() { "$PYTHON" -c 'import secrets; print(secrets.token_hex(12))'; }
 {
@@ -46,22 +56,29 @@ pw() { "$PYTHON" -c 'import secrets; print(secrets.token_hex(12))'; }
 } >"$tmp/credentials"
 chmod 600 "$tmp/credentials"
 
-"$PYTHON" - "$root/deploy/zenoh/router-acl.json5" "$tmp/credentials" <<'EOF'
-import json, queue, socket, sys, time
+# deploy/zenoh/router-acl.json5 as deployed, with this test's credentials file.
+grep -q '"/etc/warl/credentials"' deploy/zenoh/router-acl.json5
+sed "s#\"/etc/warl/credentials\"#\"$tmp/credentials\"#" deploy/zenoh/router-acl.json5 > "$tmp/router.json5"
+port=$("$PYTHON" -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+ep="tcp/127.0.0.1:$port"
+"$WARL_BIN" router --zenoh-config "$tmp/router.json5" --listen "$ep" > "$tmp/router.log" 2>&1 &
+router_pid=$!
+for _ in $(seq 100); do
+    if "$PYTHON" -c "import socket, sys; socket.create_connection(('127.0.0.1', $port), 0.2)" 2>/dev/null; then
+        break
+    fi
+    kill -0 "$router_pid" 2>/dev/null || { echo "acl-test: warl router exited:"; cat "$tmp/router.log"; exit 1; }
+    sleep 0.1
+done
+
+"$PYTHON" - "$ep" "$tmp/credentials" <<'EOF'
+import json, queue, sys, time
 import zenoh
 
-router_conf_path, cred_path = sys.argv[1], sys.argv[2]
+ep, cred_path = sys.argv[1], sys.argv[2]
 creds = dict(l.strip().split(":", 1) for l in open(cred_path) if l.strip())
 run = "acl"
-
-s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
-ep = f"tcp/127.0.0.1:{port}"
-
-rc = zenoh.Config.from_file(router_conf_path)
-rc.insert_json5("listen/endpoints", json.dumps([ep]))
-rc.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(cred_path))
-router = zenoh.open(rc)
-print(f"router: {ep}, ACL from {router_conf_path}, users {sorted(creds)}")
+print(f"router: warl router at {ep}, ACL from deploy/zenoh/router-acl.json5, users {sorted(creds)}")
 
 def client(user, password=None):
     c = zenoh.Config()
@@ -127,7 +144,7 @@ except Exception as e:  # zenoh.ZError
     check("wrong password: session refused", True, str(e).splitlines()[0].split(" at ")[0][:100])
 
 for x in subs: x.undeclare()
-for x in (learner, actor, dashboard, *observers.values(), router): x.close()
+for x in (learner, actor, dashboard, *observers.values()): x.close()
 sys.exit(0 if all(results) else 1)
 EOF
 echo "acl-test: PASS ($(( $(date +%s) - t0 )) s)"

@@ -15,3 +15,8 @@ WARL_BIN=$PWD/target/release/warl bash scripts/onnx-check.sh
 # sim2sim: MuJoCo (PyPI, pinned, target/sim2sim-venv) against rapier on open-loop scripts, and
 # the exported student running in MuJoCo.
 WARL_BIN=$PWD/target/release/warl bash scripts/sim2sim-test.sh
+# Access control through `warl router` with deploy/zenoh/router-acl.json5 (Python clients).
+WARL_BIN=$PWD/target/release/warl bash scripts/acl-test.sh
+# The docker-compose cluster for real (scratch image from target/release/warl): scale, kill,
+# network cut, learner restart.
+WARL_BIN=$PWD/target/release/warl bash scripts/cluster-test.sh
