@@ -7,7 +7,7 @@
 //! minibatches of the 1-thread `bench ppo` step (the phase's network: three MLPs in
 //! Joint+Wrench, two in adaptation) over the cores. Adaptation iterations need a run that
 //! is in that phase: `--from RUN_DIR` resumes a copy of one (its checkpoint and
-//! curriculum.json), e.g. `results/ledge-jump-go2`, which stopped mid-adaptation.
+//! curriculum.json), e.g. `results/hurdle-jump-go2-s4`, which stopped mid-adaptation.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
