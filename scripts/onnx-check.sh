@@ -11,13 +11,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
 venv=$root/target/onnx-venv
-req=$root/scripts/python/requirements-onnx.txt
-if ! cmp -s "$req" "$venv/requirements.txt" 2>/dev/null; then
-    echo "onnx-check: installing $(tr '\n' ' ' < <(grep -v '^#' "$req")) into $venv" >&2
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
-    cp "$req" "$venv/requirements.txt"
-fi
+# shellcheck source=lib/pinned-venv.sh
+source "$root/scripts/lib/pinned-venv.sh"
+pinned_venv "$venv" "$root/scripts/python/requirements-onnx.txt" onnx-check
 py=$venv/bin/python
 if [[ $# -eq 2 ]]; then
     exec "$py" scripts/python/onnx_check.py "$1" "$2"

@@ -15,13 +15,9 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 venv=$root/target/sim2sim-venv
-req=$root/scripts/python/requirements-sim2sim.txt
-if ! cmp -s "$req" "$venv/requirements.txt" 2>/dev/null; then
-    echo "sim2sim: installing $(tr '\n' ' ' < <(grep -v '^#' "$req")) into $venv" >&2
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install -q --disable-pip-version-check -r "$req"
-    cp "$req" "$venv/requirements.txt"
-fi
+# shellcheck source=lib/pinned-venv.sh
+source "$root/scripts/lib/pinned-venv.sh"
+pinned_venv "$venv" "$root/scripts/python/requirements-sim2sim.txt" sim2sim
 py=$venv/bin/python
 
 # --task / --robot are for this script only (sim2sim.py reads the scene); pass the rest on.

@@ -221,6 +221,28 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
 /// the run, with the actors of each failed iteration named in the warnings.
 const MAX_FAILED_UPDATES: u32 = 3;
 
+/// The actors whose batch alone fails the update (each tried on the current weights and
+/// undone after; [`crate::quarantine::culprits`] decides).
+fn culprits_of(
+    ppo: &mut Ppo,
+    norm: &ObsNormalizer,
+    batches: &[RolloutBatch],
+    weights: &[u8],
+    seed: u64,
+) -> crate::Result<Vec<String>> {
+    let mut alone = Vec::with_capacity(batches.len());
+    for b in batches {
+        let point = ppo.undo_point();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let r = storage_from_batches(std::slice::from_ref(b), ppo.model(), norm)
+            .and_then(|s| ppo.update(&s, &mut rng));
+        ppo.undo(point, weights)?;
+        alone.push(r.is_err());
+    }
+    let ids: Vec<String> = batches.iter().map(|b| b.actor_id.clone()).collect();
+    Ok(crate::quarantine::culprits(&ids, |i| alone[i]))
+}
+
 fn write_atomic(path: &Path, bytes: &[u8]) -> crate::Result<()> {
     write_durably(path, bytes).map_err(|e| io_err(path, e))
 }
@@ -658,20 +680,10 @@ pub async fn run_learner(
                 norm = norm_before;
                 dropped += batches.len() as u64;
                 // Whose rollouts are unusable? Each batch alone, on a copy that is undone.
-                let ids: Vec<String> = batches.iter().map(|b| b.actor_id.clone()).collect();
                 let culprits = if batches.len() > 1 {
+                    let seed = cfg.seed ^ version;
                     tokio::task::block_in_place(|| {
-                        let mut alone = Vec::with_capacity(batches.len());
-                        for b in &batches {
-                            let point = ppo.undo_point();
-                            let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ version);
-                            let r =
-                                storage_from_batches(std::slice::from_ref(b), ppo.model(), &norm)
-                                    .and_then(|s| ppo.update(&s, &mut rng));
-                            ppo.undo(point, &update.weights)?;
-                            alone.push(r.is_err());
-                        }
-                        crate::Result::Ok(crate::quarantine::culprits(&ids, |i| alone[i]))
+                        culprits_of(&mut ppo, &norm, &batches, &update.weights, seed)
                     })?
                 } else {
                     Vec::new()

@@ -187,9 +187,6 @@ pub struct Env {
     foothold_steps: u32,
     foothold_touchdowns: u32,
     on_foothold: bool,
-    /// What the reports carry: foothold counts (island terrain), the rotation (dynamic task).
-    has_footholds: bool,
-    dynamic: bool,
     wrench_log: Vec<[f32; 6]>,
     q: Vec<f32>,
     qd: Vec<f32>,
@@ -241,8 +238,6 @@ impl Env {
             foothold_steps: 0,
             foothold_touchdowns: 0,
             on_foothold: false,
-            has_footholds: !spec.terrain.footholds.is_empty(),
-            dynamic: spec.cfg.task.kind.is_dynamic(),
             wrench_log: Vec::new(),
             q: q_def.clone(),
             qd: vec![0.0; n],
@@ -417,7 +412,7 @@ impl Env {
         let sane = self.rw.is_sane(spec.cfg.sim.max_body_speed);
         if !sane {
             terms.iter_mut().for_each(|x| *x = 0.0);
-            let report = self.finish(false, true, true);
+            let report = self.finish(spec, false, true, true);
             self.reset(spec);
             self.observe(spec, obs);
             return EnvStep {
@@ -465,7 +460,7 @@ impl Env {
         if out.truncated {
             task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
         }
-        out.report = self.finish(ok, fell, false);
+        out.report = self.finish(spec, ok, fell, false);
         self.reset(spec);
         self.observe(spec, obs);
         out
@@ -473,6 +468,7 @@ impl Env {
 
     fn finish(
         &mut self,
+        spec: &EnvSpec,
         success: bool,
         terminated: bool,
         non_finite: bool,
@@ -481,6 +477,7 @@ impl Env {
             self.wrench_log.clear();
             return None;
         }
+        let has_footholds = !spec.terrain.footholds.is_empty();
         Some(EpisodeReport {
             env: self.index,
             success,
@@ -490,9 +487,9 @@ impl Env {
             non_finite,
             ret: self.ret,
             peak_base_height_m: self.peak_z,
-            foothold_steps: self.has_footholds.then_some(self.foothold_steps),
-            foothold_touchdowns: self.has_footholds.then_some(self.foothold_touchdowns),
-            rotation_rad: self.dynamic.then_some(self.theta),
+            foothold_steps: has_footholds.then_some(self.foothold_steps),
+            foothold_touchdowns: has_footholds.then_some(self.foothold_touchdowns),
+            rotation_rad: spec.cfg.task.kind.is_dynamic().then_some(self.theta),
             wrench: (success && !self.wrench_log.is_empty())
                 .then(|| std::mem::take(&mut self.wrench_log)),
         })

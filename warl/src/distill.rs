@@ -376,7 +376,7 @@ pub fn recorded_task(
     Ok((field(task, "task")?, field(robot, "robot")?))
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     warl_learner::service::write_durably(path, bytes)
         .with_context(|| format!("writing {}", path.display()))
 }

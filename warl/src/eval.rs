@@ -111,11 +111,11 @@ struct EvalReport {
     /// Highest base height of each episode (m above the floor), over the successful goal
     /// episodes and the failed ones: a success that never rose above the obstacle would be
     /// a physics bug, not a jump.
-    peak_base_height_m: PeakHeights,
+    peak_base_height_m: SplitStats,
     /// Dynamic tasks (Backflip, BarrelRoll): the rotation about the task axis at the end of
     /// each goal episode (deg), over the successes and the failures (Table III judges it).
     #[serde(skip_serializing_if = "Option::is_none")]
-    rotation_deg: Option<PeakHeights>,
+    rotation_deg: Option<SplitStats>,
     /// IslandTraverse: how the goal episodes used the two footholds.
     #[serde(skip_serializing_if = "Option::is_none")]
     footholds: Option<FootholdUse>,
@@ -149,8 +149,9 @@ struct FootholdUse {
     successes_touching: Option<f64>,
 }
 
+/// A statistic over the goal episodes, split into successes and failures.
 #[derive(Serialize, Debug, PartialEq)]
-struct PeakHeights {
+struct SplitStats {
     goal_success: Option<Stats>,
     goal_failure: Option<Stats>,
 }
@@ -163,7 +164,7 @@ struct Stats {
 }
 
 /// The goal episodes' final rotation (deg), successes and failures; None for goal tasks.
-fn rotation_deg(reports: &[EpisodeReport]) -> Option<PeakHeights> {
+fn rotation_deg(reports: &[EpisodeReport]) -> Option<SplitStats> {
     let goal: Vec<&EpisodeReport> = reports.iter().filter(|r| !r.stay_in_place).collect();
     if goal.iter().all(|r| r.rotation_rad.is_none()) {
         return None;
@@ -175,7 +176,7 @@ fn rotation_deg(reports: &[EpisodeReport]) -> Option<PeakHeights> {
                 .filter_map(|r| r.rotation_rad.map(f32::to_degrees)),
         )
     };
-    Some(PeakHeights {
+    Some(SplitStats {
         goal_success: of(true),
         goal_failure: of(false),
     })
@@ -604,7 +605,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         mean_return: reports.iter().map(|r| r.ret as f64).sum::<f64>() / k,
         mean_length: reports.iter().map(|r| r.length as f64).sum::<f64>() / k,
         terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
-        peak_base_height_m: PeakHeights {
+        peak_base_height_m: SplitStats {
             goal_success: stats(
                 reports
                     .iter()

@@ -160,31 +160,9 @@ impl Exportable {
     }
 }
 
-/// What eq. (2) needs to turn an action into q_ref, from the robot and task.
-pub struct JointMap {
-    pub q_def: Vec<f32>,
-    pub q_range: Vec<f32>,
-    pub q_lo: Vec<f32>,
-    pub q_hi: Vec<f32>,
-    pub lambda_joint: f32,
-}
-
-impl JointMap {
-    pub fn q_ref(&self, a: &[f32]) -> Vec<f32> {
-        let nj = self.q_def.len();
-        a.iter()
-            .enumerate()
-            .map(|(k, &x)| {
-                let j = k % nj;
-                (self.q_range[j] * (self.lambda_joint * x).clamp(-1.0, 1.0) + self.q_def[j])
-                    .clamp(self.q_lo[j], self.q_hi[j])
-            })
-            .collect()
-    }
-}
-
-/// The ONNX graph of `e`, with `map`'s eq. (2) as the second output.
-pub fn build_graph(e: &Exportable, map: &JointMap) -> GraphBuilder {
+/// The ONNX graph of `e`, with eq. (2) as `spec` applies it as the second output.
+pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
+    let (r, lambda_joint) = (&spec.cfg.robot, spec.cfg.sim.lambda_joint);
     let nj = e.num_joints();
     let st = e.norm.state();
     let mean: Vec<f32> = st.mean.iter().map(|&m| m as f32).collect();
@@ -241,13 +219,13 @@ pub fn build_graph(e: &Exportable, map: &JointMap) -> GraphBuilder {
     }
     let actions = h;
     // Eq. (2) with warl's clamps.
-    let lam = g.constant("lambda_joint", &[], &[map.lambda_joint]);
+    let lam = g.constant("lambda_joint", &[], &[lambda_joint]);
     let one_lo = g.constant("minus_one", &[], &[-1.0]);
     let one_hi = g.constant("one", &[], &[1.0]);
-    let range = g.constant("q_range", &[1, nj], &map.q_range);
-    let qdef = g.constant("q_def", &[1, nj], &map.q_def);
-    let qlo = g.constant("q_lo", &[1, nj], &map.q_lo);
-    let qhi = g.constant("q_hi", &[1, nj], &map.q_hi);
+    let range = g.constant("q_range", &[1, nj], &r.q_range);
+    let qdef = g.constant("q_def", &[1, nj], &r.q_def);
+    let qlo = g.constant("q_lo", &[1, nj], &spec.q_lo);
+    let qhi = g.constant("q_hi", &[1, nj], &spec.q_hi);
     let sa = g.node("Mul", &[&actions, &lam], vec![]);
     let ca = g.node("Clip", &[&sa, &one_lo, &one_hi], vec![]);
     let ra = g.node("Mul", &[&ca, &range], vec![]);
@@ -270,7 +248,8 @@ pub fn build_graph(e: &Exportable, map: &JointMap) -> GraphBuilder {
 }
 
 /// The file's metadata: everything a robot-side runner needs besides the graph.
-fn metadata(e: &Exportable, cfg: &EnvConfig, map: &JointMap) -> Result<Vec<(String, String)>> {
+fn metadata(e: &Exportable, spec: &EnvSpec) -> Result<Vec<(String, String)>> {
+    let cfg = &spec.cfg;
     let r = &cfg.robot;
     let nj = r.joints.len();
     let layout: Vec<serde_json::Value> = obs_layout(cfg.task.kind, nj)
@@ -290,11 +269,11 @@ fn metadata(e: &Exportable, cfg: &EnvConfig, map: &JointMap) -> Result<Vec<(Stri
         ("history", e.history.to_string()),
         ("command_dim", e.command_dim.to_string()),
         ("joint_names", json(&r.joints)?),
-        ("q_def", json(&map.q_def)?),
-        ("q_range", json(&map.q_range)?),
-        ("q_lo", json(&map.q_lo)?),
-        ("q_hi", json(&map.q_hi)?),
-        ("lambda_joint", map.lambda_joint.to_string()),
+        ("q_def", json(&r.q_def)?),
+        ("q_range", json(&r.q_range)?),
+        ("q_lo", json(&spec.q_lo)?),
+        ("q_hi", json(&spec.q_hi)?),
+        ("lambda_joint", cfg.sim.lambda_joint.to_string()),
         (
             "action_to_q_ref",
             "q_ref = clamp(q_def + q_range * clip(lambda_joint * a, -1, 1), q_lo, q_hi)".into(),
@@ -348,7 +327,7 @@ pub struct Samples {
 
 /// `n` random raw inputs around the normaliser's statistics (out to 3 std, so that some pass
 /// the clip), and warl's outputs for them.
-pub fn samples(e: &Exportable, map: &JointMap, n: usize, seed: u64) -> Result<Samples> {
+pub fn samples(e: &Exportable, spec: &EnvSpec, n: usize, seed: u64) -> Result<Samples> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let st = e.norm.state();
     let mut x = Vec::with_capacity(n * e.history * e.step_dim);
@@ -372,7 +351,11 @@ pub fn samples(e: &Exportable, map: &JointMap, n: usize, seed: u64) -> Result<Sa
         rows.extend_from_slice(&cmd[i * e.command_dim..(i + 1) * e.command_dim]);
     }
     let actions = e.forward(&rows, n)?;
-    let q_ref = map.q_ref(&actions);
+    let nj = e.num_joints();
+    let mut q_ref = vec![0.0f32; actions.len()];
+    for (a, q) in actions.chunks(nj).zip(q_ref.chunks_mut(nj)) {
+        spec.joint_targets(a, spec.cfg.sim.lambda_joint, q);
+    }
     let (mut names, mut inputs, mut shapes) = (vec![], vec![], vec![]);
     if e.kind == "student" {
         names.push("o_prop_history".to_string());
@@ -398,40 +381,12 @@ pub fn samples(e: &Exportable, map: &JointMap, n: usize, seed: u64) -> Result<Sa
     })
 }
 
-/// The robot's eq. (2) constants (q_lo/q_hi from the MJCF joint ranges, as the env clamps).
-pub fn joint_map(cfg: &EnvConfig) -> Result<JointMap> {
-    let spec = EnvSpec::new(cfg.clone()).context("building the robot for q_ref's bounds")?;
-    Ok(JointMap {
-        q_def: cfg.robot.q_def.clone(),
-        q_range: cfg.robot.q_range.clone(),
-        q_lo: spec.q_lo.clone(),
-        q_hi: spec.q_hi.clone(),
-        lambda_joint: cfg.sim.lambda_joint,
-    })
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same directory (no half-written
-/// file under the final name).
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    // Readable by all, as a file written with `File::create` would be (tempfile's default is
-    // 0600).
-    #[cfg(unix)]
-    let perms = std::os::unix::fs::PermissionsExt::from_mode(0o644);
-    #[cfg(not(unix))]
-    let perms = std::fs::metadata(dir)?.permissions();
-    let mut f = tempfile::Builder::new()
-        .permissions(perms)
-        .tempfile_in(dir)
-        .with_context(|| format!("writing into {}", dir.display()))?;
-    std::io::Write::write_all(&mut f, bytes)?;
-    f.persist(path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+/// Creates the parent directory, then writes durably (temporary file, sync, rename).
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    crate::distill::write_atomic(path, bytes)
 }
 
 pub fn run(a: ExportArgs) -> Result<()> {
@@ -464,18 +419,16 @@ pub fn run(a: ExportArgs) -> Result<()> {
             e.command_dim
         );
     }
-    let map = joint_map(&cfg)?;
+    // The env's own eq. (2) (q_lo/q_hi are the MJCF joint ranges of the built robot).
+    let spec = EnvSpec::new(cfg).context("building the robot for q_ref's bounds")?;
     let doc = format!(
         "warl {} of task {} on robot {} (iteration {}). Inputs raw, normaliser folded in; outputs \
          `actions` (before eq. 2) and `q_ref` (joint targets).",
         e.kind, e.task, e.robot, e.iteration
     );
-    let bytes = build_graph(&e, &map).finish(
-        env!("CARGO_PKG_VERSION"),
-        &doc,
-        &metadata(&e, &cfg, &map)?,
-    )?;
-    write_atomic(&a.out, &bytes)?;
+    let bytes =
+        build_graph(&e, &spec).finish(env!("CARGO_PKG_VERSION"), &doc, &metadata(&e, &spec)?)?;
+    write_file(&a.out, &bytes)?;
     println!(
         "wrote {} ({} bytes): {} of {} on {}, opset {}",
         a.out.display(),
@@ -486,8 +439,8 @@ pub fn run(a: ExportArgs) -> Result<()> {
         crate::onnx::OPSET
     );
     if let Some(path) = &a.samples_out {
-        let s = samples(&e, &map, a.samples.max(1), a.seed)?;
-        write_atomic(path, serde_json::to_string(&s)?.as_bytes())?;
+        let s = samples(&e, &spec, a.samples.max(1), a.seed)?;
+        write_file(path, serde_json::to_string(&s)?.as_bytes())?;
         println!("wrote {} ({} samples)", path.display(), s.n);
     }
     Ok(())

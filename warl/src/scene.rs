@@ -7,7 +7,7 @@
 use anyhow::Result;
 use clap::Args;
 use warl_sim::task::{obs_dims, obs_layout, COMMAND_DIM};
-use warl_sim::{EnvConfig, EnvSpec, VecEnv};
+use warl_sim::{Env, EnvConfig, EnvSpec, VecEnv};
 
 /// `warl-scene-v1` JSON.
 pub const FORMAT: &str = "warl-scene-v1";
@@ -76,13 +76,11 @@ pub fn scene_json(robot: &str, task: &str) -> Result<serde_json::Value> {
     let cfg = EnvConfig::load(robot, task)?;
     let mut quiet = cfg.clone();
     quiet.task.reset_velocity_noise_m_s = 0.0;
-    let spec = EnvSpec::new(quiet.clone())?;
-    // The settled joint angles, read off a fresh env's first observation (q - q_def).
-    let env = VecEnv::new(quiet, 1, 1, 0, false)?;
+    let spec = EnvSpec::new(quiet)?;
+    // The settled joint angles: a fresh env starts from the settled snapshot.
+    let q = Env::new(&spec, 0, 0).joint_positions().to_vec();
     let r = &cfg.robot;
     let nj = r.joints.len();
-    let obs = env.observations();
-    let q: Vec<f32> = (0..nj).map(|j| obs[6 + j] + r.q_def[j]).collect();
     let (prop, priv_) = obs_dims(cfg.task.kind, nj);
     let boxes: Vec<serde_json::Value> = spec
         .terrain
