@@ -138,10 +138,12 @@ pub fn save_checkpoint(
     Ok(latest)
 }
 
-/// Loads `checkpoints/latest.json` of a run directory.
+/// Loads `checkpoints/latest.json` of a run directory; with `optimizer` false, Adam starts
+/// afresh instead of from the checkpoint's optimizer file (which need not exist then).
 pub fn load_checkpoint(
     dir: &Path,
     ppo_cfg: PpoConfig,
+    optimizer: bool,
 ) -> crate::Result<(Ppo, ObsNormalizer, CheckpointMeta)> {
     let ck = dir.join("checkpoints");
     let latest = ck.join("latest.json");
@@ -157,9 +159,11 @@ pub fn load_checkpoint(
         )));
     }
     let mut ppo = Ppo::new(model, ppo_cfg)?;
-    let opath = ck.join(&meta.optimizer_file);
-    let opt = std::fs::read(&opath).map_err(|e| io_err(&opath, e))?;
-    ppo.load_optimizer_state(&opt)?;
+    if optimizer {
+        let opath = ck.join(&meta.optimizer_file);
+        let opt = std::fs::read(&opath).map_err(|e| io_err(&opath, e))?;
+        ppo.load_optimizer_state(&opt)?;
+    }
     ppo.set_learning_rate(meta.learning_rate)?;
     let norm = ObsNormalizer::from_state(meta.normalizer.clone())?;
     if norm.dim() != meta.dims.obs_dim {
@@ -224,5 +228,35 @@ mod tests {
         assert!(prune_checkpoints(dir.path(), Retention::default())
             .unwrap()
             .is_empty());
+    }
+
+    /// results/ keeps weights only: a resume needs the optimizer file unless told to start
+    /// Adam afresh, and then loads the same weights.
+    #[test]
+    fn a_checkpoint_without_its_optimizer_loads_only_with_a_fresh_adam() {
+        let cfg = warl_policy::PolicyConfig {
+            actor_hidden: vec![8],
+            critic_hidden: vec![8],
+            init_noise_std: 1.0,
+            max_noise_std: None,
+        };
+        let model = ActorCritic::new(5, 2, 7, 5, &cfg, 3).unwrap();
+        let ppo = Ppo::new(model, PpoConfig::default()).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        save_checkpoint(dir.path(), &ppo, &ObsNormalizer::new(5), 40, 1, 2.0).unwrap();
+        let [_, optimizer, _] = checkpoint_files(40);
+        std::fs::remove_file(dir.path().join("checkpoints").join(&optimizer)).unwrap();
+        let Err(err) = load_checkpoint(dir.path(), PpoConfig::default(), true) else {
+            panic!("loaded without its optimizer file");
+        };
+        assert!(err.to_string().contains(&optimizer), "{err}");
+        let (loaded, _, meta) = load_checkpoint(dir.path(), PpoConfig::default(), false).unwrap();
+        assert_eq!(meta.iteration, 40);
+        // The same weights: the same actions (the file's header order is a HashMap's).
+        let obs: Vec<f32> = (0..15).map(|i| (i as f32 * 0.37).sin()).collect();
+        assert_eq!(
+            loaded.model().act_deterministic(&obs, 3).unwrap().0,
+            ppo.model().act_deterministic(&obs, 3).unwrap().0
+        );
     }
 }

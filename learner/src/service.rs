@@ -53,6 +53,10 @@ pub struct LearnerServiceConfig {
     /// Batches more than this many versions old are dropped (and counted).
     pub max_policy_lag: u64,
     pub resume: bool,
+    /// Fine-tuning a finished run: with `resume`, Adam starts afresh rather than from the
+    /// checkpoint's optimizer state (results/ keeps a run's weights only), and a done
+    /// curriculum does not stop the learner: pi_j trains on, joint-only, to `max_iterations`.
+    pub fine_tune: bool,
     /// Threads each minibatch's rows are split over ([`Ppo::set_threads`]).
     pub threads: usize,
 }
@@ -204,7 +208,7 @@ pub async fn run_learner(
         if iteration % cfg.checkpoint_every.max(1) == 0 {
             save(&ppo, &norm, iteration)?;
         }
-        if phase == Phase::Done && cfg.dims.wrench_dim > 0 {
+        if phase == Phase::Done && cfg.dims.wrench_dim > 0 && !cfg.fine_tune {
             info!(
                 iteration,
                 "curriculum done: alpha < epsilon, joint-only policy"
@@ -240,7 +244,7 @@ fn start(
             0.0,
         ));
     }
-    let (mut p, n, m) = load_checkpoint(&cfg.run_dir, cfg.ppo.clone())?;
+    let (mut p, n, m) = load_checkpoint(&cfg.run_dir, cfg.ppo.clone(), !cfg.fine_tune)?;
     if m.dims != cfg.dims {
         return Err(LearnerError::InvalidInput(format!(
             "resume: checkpoint dims {:?} differ from this run's {:?}",

@@ -59,6 +59,10 @@ pub struct SimParams {
     pub max_body_speed: f32,
     /// Friction coefficient of the terrain.
     pub terrain_friction: f32,
+    /// Per-episode physics randomisation (off unless a training config or `warl eval`
+    /// sets it; configs/sim.toml leaves it empty).
+    #[serde(default)]
+    pub randomization: crate::randomization::Randomization,
 }
 
 fn one() -> usize {
@@ -343,7 +347,7 @@ impl SimParams {
         if !(self.terrain_friction >= 0.0) {
             return Err(bad(f, "terrain_friction", "must be >= 0"));
         }
-        Ok(())
+        self.randomization.validate(f)
     }
     /// Policy step in seconds.
     pub fn policy_dt(&self) -> f32 {

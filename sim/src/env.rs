@@ -10,6 +10,7 @@ use rayon::prelude::*;
 
 use crate::config::{EnvConfig, JointModel, TaskKind};
 use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
+use crate::randomization::EpisodePhysics;
 use crate::task::{self, RobotState, Target};
 use crate::terrain::Terrain;
 use crate::wrench::{policy_wrench, Wrench, WrenchSource, WRENCH_ACTION_DIM};
@@ -194,6 +195,8 @@ pub struct Env {
     q_ref: Vec<f32>,
     tau: Vec<f32>,
     last_wrench: Wrench,
+    /// This episode's draw of `sim.randomization` (nominal when it is off).
+    physics: EpisodePhysics,
     /// The first episode after a staggered start is shorter than the others: it is not
     /// reported (its outcome says nothing about the policy).
     warmup: bool,
@@ -245,13 +248,45 @@ impl Env {
             q_ref: q_def,
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
+            physics: EpisodePhysics::NOMINAL,
             warmup: false,
             physics_time: Duration::ZERO,
             task_time: Duration::ZERO,
         };
         env.perturb_start(spec);
+        env.randomize(spec);
         env.rw.joint_state(&mut env.q, &mut env.qd);
         env
+    }
+
+    /// Draws this episode's physics from `sim.randomization` (nothing when it is off) and
+    /// applies its friction; the motor strength acts in [`Env::simulate`].
+    fn randomize(&mut self, spec: &EnvSpec) {
+        self.physics = spec.cfg.sim.randomization.sample(&mut self.rng);
+        if let Some(mu) = self.physics.friction {
+            self.rw.set_friction(mu);
+        }
+    }
+
+    /// This episode's draw of `sim.randomization`.
+    pub fn episode_physics(&self) -> EpisodePhysics {
+        self.physics
+    }
+
+    /// `sim.randomization.push`: every `interval_s` of the episode the whole robot gets a
+    /// random horizontal velocity change.
+    fn maybe_push(&mut self, spec: &EnvSpec) {
+        let s = &spec.cfg.sim;
+        if let Some((every, v)) = s.randomization.push_every(s.policy_dt()) {
+            if self.t.is_multiple_of(every) {
+                let dv = Vector::new(
+                    self.rng.random_range(-v..=v),
+                    self.rng.random_range(-v..=v),
+                    0.0,
+                );
+                self.rw.add_linvel(dv);
+            }
+        }
     }
 
     /// `task.reset_velocity_noise_m_s`: the whole robot moves at one random horizontal
@@ -306,6 +341,7 @@ impl Env {
         self.wrench_log.clear();
         self.target = spec.sample_target(&mut self.rng);
         self.perturb_start(spec);
+        self.randomize(spec);
         // The settled snapshot, not q_def: PD sag leaves the joints up to ~0.15 rad off it.
         self.rw.joint_state(&mut self.q, &mut self.qd);
         self.last_wrench = Wrench::ZERO;
@@ -350,7 +386,13 @@ impl Env {
                 self.rw.joint_state(&mut self.q, &mut self.qd);
             }
             for (j, tau) in self.tau.iter_mut().enumerate() {
-                *tau = spec.act.torque(j, q_ref[j], self.q[j], self.qd[j]);
+                *tau = spec.act.torque_with_strength(
+                    j,
+                    q_ref[j],
+                    self.q[j],
+                    self.qd[j],
+                    self.physics.motor_strength,
+                );
             }
             let rot = *self.rw.torso().rotation();
             self.rw.apply(&self.tau, wrench.to_world(rot));
@@ -399,6 +441,7 @@ impl Env {
         let wrench = self.wrench_for(spec, source, wrench_action);
         self.simulate(spec, &q_ref, wrench);
         self.q_ref = q_ref;
+        self.maybe_push(spec);
         if !spec.terrain.footholds.is_empty() {
             let on = self.rw.feet_on_footholds() > 0;
             self.foothold_steps += on as u32;

@@ -5,6 +5,7 @@
 //! - [`physics`]: one robot in one rapier world: PD torques, torso wrench, state, resets.
 //! - [`wrench`]: the wrench action, eqs. (3) and (5)-(8), and the curriculum's wrench source.
 //! - [`task`]: rewards (Tables II-III), success criteria and observations (Sec. IV-C).
+//! - [`randomization`]: physics drawn per episode (friction, motor strength, pushes).
 //! - [`env`]: one environment and the vectorised batch [`VecEnv`].
 //! - [`explore`]: the exploration experiment of Sec. II-B.
 //! - [`bench`]: throughput of the whole environment step.
@@ -15,6 +16,7 @@ pub mod env;
 pub mod explore;
 pub mod math;
 pub mod physics;
+pub mod randomization;
 pub mod task;
 pub mod terrain;
 pub mod wrench;
@@ -23,6 +25,7 @@ pub use config::{
     EnvConfig, JointModel, RewardConfig, RobotConfig, SimParams, TaskConfig, TaskKind,
 };
 pub use env::{Env, EnvSpec, EpisodeReport, StepBuffers, VecEnv};
+pub use randomization::Randomization;
 pub use wrench::{Wrench, WrenchSource, WRENCH_ACTION_DIM};
 
 /// Errors of the simulation crate; each names the file or field and the reason.

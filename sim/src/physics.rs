@@ -121,8 +121,22 @@ impl Actuation {
     /// cannot push further in the direction of motion).
     #[inline]
     pub fn torque(&self, j: usize, q_ref: f32, q: f32, qd: f32) -> f32 {
+        self.torque_with_strength(j, q_ref, q, qd, 1.0)
+    }
+
+    /// [`Self::torque`] with the PD term scaled by `strength` before the limits
+    /// (legged_gym's motor strength; 1.0 is exactly [`Self::torque`]).
+    #[inline]
+    pub fn torque_with_strength(
+        &self,
+        j: usize,
+        q_ref: f32,
+        q: f32,
+        qd: f32,
+        strength: f32,
+    ) -> f32 {
         let lim = self.torque_limits[j];
-        let mut tau = (self.kp[j] * (q_ref - q) - self.kd[j] * qd).clamp(-lim, lim);
+        let mut tau = (strength * (self.kp[j] * (q_ref - q) - self.kd[j] * qd)).clamp(-lim, lim);
         if qd.abs() >= self.velocity_limits[j] && tau * qd > 0.0 {
             tau = 0.0;
         }
@@ -483,6 +497,15 @@ impl RobotWorld {
         for b in &self.handles.bodies {
             let rb = &mut self.world.bodies[*b];
             rb.set_linvel(rb.linvel() + v, true);
+        }
+    }
+
+    /// Sets every collider's friction coefficient, the robot's and the terrain's, so that
+    /// each contact's coefficient is `mu` under rapier's averaging rule. [`Self::restore`]
+    /// brings back the snapshot's coefficients.
+    pub fn set_friction(&mut self, mu: f32) {
+        for (_, c) in self.world.colliders.iter_mut() {
+            c.set_friction(mu);
         }
     }
 

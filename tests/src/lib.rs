@@ -63,6 +63,7 @@ pub fn small_learner(run: &str, run_dir: PathBuf, dims: ModelDims) -> LearnerSer
         republish_after: Duration::from_secs(1),
         max_policy_lag: 1,
         resume: false,
+        fine_tune: false,
         threads: 1,
     }
 }

@@ -107,6 +107,7 @@ async fn roles_as_tasks_over_a_loopback_router() {
             republish_after: Duration::from_secs(120),
             max_policy_lag: 1,
             resume: false,
+            fine_tune: false,
             threads: 2,
         },
         stop.clone(),

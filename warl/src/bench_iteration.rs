@@ -88,6 +88,7 @@ pub async fn run(a: BenchIterationArgs) -> Result<()> {
         },
         actors: Some(a.actors),
         resume: a.from.as_ref().map(|_| run.clone()),
+        fine_tune: false,
         no_progress: true,
     };
     let (plan, _) = crate::roles::train_run(train).await?;

@@ -19,7 +19,7 @@ use tracing::info;
 use warl_learner::{DistillConfig, Distillation};
 use warl_policy::{ObsNormalizer, PropHistory, Student, StudentDims};
 use warl_sim::task::COMMAND_DIM;
-use warl_sim::{EnvConfig, VecEnv, WrenchSource};
+use warl_sim::{EnvConfig, Randomization, VecEnv, WrenchSource};
 
 use crate::load::{StudentMeta, STUDENT_FORMAT};
 use crate::train::TrainConfig;
@@ -93,7 +93,9 @@ pub fn prop_normalizer(teacher: &ObsNormalizer, prop_dim: usize) -> Result<ObsNo
 }
 
 pub fn run(a: DistillArgs) -> Result<()> {
-    let mut cfg = TrainConfig::load(a.config.as_deref())?.distill;
+    let train = TrainConfig::load(a.config.as_deref())?;
+    let mut cfg = train.distill;
+    let randomization = train.randomization;
     if let Some(i) = a.iterations {
         cfg.iterations = i;
     }
@@ -116,6 +118,9 @@ pub fn run(a: DistillArgs) -> Result<()> {
         None,
         Some(&crate::load::trained_in(&a.teacher)),
     )?;
+    // The config's `[randomization]` (off by default): the student learns the teacher's
+    // labels under physics drawn per episode.
+    env_cfg.sim.randomization = randomization.clone();
     let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
     let n = cfg.envs;
     let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;
@@ -155,6 +160,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         teacher_iteration = meta.iteration,
         envs = n,
         history = cfg.history,
+        randomization = ?randomization,
         prop_dim,
         "distilling pi_j into pi_s(a | o_prop)"
     );
@@ -229,9 +235,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
             (&task, &robot),
             dagger.student(),
             &prop_norm,
-            &cfg,
-            meta.iteration,
-            it + 1,
+            (&cfg, &randomization),
+            (meta.iteration, it + 1),
         )?;
     }
     bar.finish_and_clear();
@@ -247,9 +252,8 @@ fn save(
     (task, robot): (&str, &str),
     student: &Student,
     norm: &ObsNormalizer,
-    cfg: &DistillConfig,
-    teacher_iteration: u64,
-    iterations: u64,
+    (cfg, randomization): (&DistillConfig, &Randomization),
+    (teacher_iteration, iterations): (u64, u64),
 ) -> Result<()> {
     let weights = "student.safetensors";
     write_atomic(&a.out.join(weights), &student.to_safetensors_bytes()?)?;
@@ -262,6 +266,7 @@ fn save(
         teacher_iteration,
         iterations,
         config: cfg.clone(),
+        randomization: randomization.clone(),
         task: task.to_string(),
         robot: robot.to_string(),
     };

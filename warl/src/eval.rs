@@ -9,8 +9,9 @@ use serde::{Deserialize, Serialize};
 use warl_curriculum::saved_wrench::{BlendParams, WrenchBuffer};
 use warl_curriculum::{SavedWrench, SwitchingCurriculum};
 use warl_policy::{ActorCritic, ObsNormalizer};
+use warl_sim::randomization::Interval;
 use warl_sim::task::COMMAND_DIM;
-use warl_sim::{EnvConfig, EpisodeReport, VecEnv, WrenchSource};
+use warl_sim::{EnvConfig, EpisodeReport, Randomization, VecEnv, WrenchSource};
 
 /// Which policy runs, and how its episodes start: shared by `warl eval` and `warl render`.
 #[derive(Args, Clone)]
@@ -51,6 +52,26 @@ pub struct PolicyArgs {
     /// with, from its run.json).
     #[arg(long)]
     pub solver_iterations: Option<usize>,
+    /// Robustness: every collider's friction coefficient per episode, `MU` or `LO:HI`
+    /// (uniform; default: the files' coefficients, 0.9 per Go2 foot contact).
+    #[arg(long, value_parser = parse_interval)]
+    pub friction: Option<Interval>,
+    /// Robustness: a factor on every joint's PD torque per episode, `K` or `LO:HI`.
+    #[arg(long, value_parser = parse_interval)]
+    pub motor_strength: Option<Interval>,
+}
+
+/// `X` or `LO:HI` (a flag's interval for [`Randomization`]).
+pub fn parse_interval(s: &str) -> Result<Interval, String> {
+    let num = |t: &str| {
+        t.trim()
+            .parse::<f32>()
+            .map_err(|_| format!("`{t}` is not a number (expected X or LO:HI)"))
+    };
+    match s.split_once(':') {
+        Some((lo, hi)) => Ok([num(lo)?, num(hi)?]),
+        None => num(s).map(|x| [x, x]),
+    }
 }
 
 #[derive(Args)]
@@ -143,6 +164,9 @@ struct EvalReport {
     reset_velocity_noise_m_s: f32,
     /// rapier solver iterations of this eval (the run's own unless --solver-iterations).
     solver_iterations: usize,
+    /// --friction / --motor-strength, when given.
+    #[serde(skip_serializing_if = "Randomization::is_off")]
+    randomization: Randomization,
     checkpoint_iteration: u64,
     /// A student's DAgger iterations (checkpoint_iteration is then its teacher's).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -295,6 +319,11 @@ pub fn env_config(a: &PolicyArgs) -> Result<EnvConfig> {
         a.solver_iterations,
         Some(&crate::load::trained_in(&a.checkpoint)),
     )?;
+    cfg.sim.randomization.friction = a.friction;
+    cfg.sim.randomization.motor_strength = a.motor_strength;
+    cfg.sim
+        .randomization
+        .validate("--friction/--motor-strength")?;
     Ok(cfg)
 }
 
@@ -638,6 +667,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
     let cfg = env_config(&a.policy)?;
     let solver_iterations = cfg.sim.solver_iterations;
+    let randomization = cfg.sim.randomization.clone();
     let noise = cfg.task.reset_velocity_noise_m_s;
     let (mut driver, mut env) = Driver::new(&a.policy, cfg, a.envs, a.threads)?;
     let mut trace = a.trace.as_ref().map(|_| Vec::new());
@@ -704,6 +734,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         stochastic: a_policy.stochastic,
         reset_velocity_noise_m_s: noise,
         solver_iterations,
+        randomization,
         checkpoint_iteration: iteration,
         distill_iterations,
         task: a_policy.task.clone(),

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use warl_learner::checkpoint::CheckpointMeta;
 use warl_learner::DistillConfig;
 use warl_policy::{ActorCritic, NormalizerState, ObsNormalizer, Student, StudentDims};
+use warl_sim::Randomization;
 
 /// A checkpoint file, or the `latest.json` of a checkpoints/ directory or of a run directory.
 pub fn locate(p: &Path) -> PathBuf {
@@ -88,6 +89,9 @@ pub struct StudentMeta {
     pub teacher_iteration: u64,
     pub iterations: u64,
     pub config: DistillConfig,
+    /// The physics randomisation it was distilled under (absent: none).
+    #[serde(default, skip_serializing_if = "Randomization::is_off")]
+    pub randomization: Randomization,
     pub task: String,
     pub robot: String,
 }

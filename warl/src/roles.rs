@@ -22,6 +22,11 @@ pub struct TrainArgs {
     /// Continue the named run from its latest checkpoint (iteration, lr, alpha...).
     #[arg(long)]
     pub resume: Option<String>,
+    /// With --resume: fine-tune a finished run. Its joint policy trains on, joint-only, past
+    /// the curriculum's end to --iterations, with Adam started afresh (results/ keeps a run's
+    /// weights, not its optimizer state); e.g. under a config's `[randomization]`.
+    #[arg(long, requires = "resume")]
+    pub fine_tune: bool,
     /// Hide the progress bar (logs only).
     #[arg(long)]
     pub no_progress: bool,
@@ -42,6 +47,9 @@ pub struct LearnerArgs {
     /// Resume from the run directory's latest checkpoint if there is one.
     #[arg(long)]
     pub resume: bool,
+    /// With --resume: fine-tune a finished run (see `warl train --fine-tune`).
+    #[arg(long, requires = "resume")]
+    pub fine_tune: bool,
 }
 
 #[derive(Args)]
@@ -171,7 +179,7 @@ pub async fn train_run(
         }));
     }
     let learner_session = warl_bus::open(&bus).await?;
-    let lcfg = plan.learner_config(resume);
+    let lcfg = plan.learner_config(resume, a.fine_tune);
     let start = if resume {
         read_iteration(&plan.run_dir)
     } else {
@@ -248,17 +256,22 @@ pub async fn learner(a: LearnerArgs) -> Result<()> {
     plan.write_snapshot(&a.run.robot, &a.run.task, a.resume)?;
     let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
-    let r = warl_learner::service::run_learner(s, plan.learner_config(a.resume), stop, |m| {
-        info!(
-            iteration = m.iteration,
-            reward = m.mean_reward,
-            success = m.success_rate,
-            alpha = m.alpha,
-            phase = %m.phase,
-            actors = ?m.actors,
-            "iteration"
-        );
-    })
+    let r = warl_learner::service::run_learner(
+        s,
+        plan.learner_config(a.resume, a.fine_tune),
+        stop,
+        |m| {
+            info!(
+                iteration = m.iteration,
+                reward = m.mean_reward,
+                success = m.success_rate,
+                alpha = m.alpha,
+                phase = %m.phase,
+                actors = ?m.actors,
+                "iteration"
+            );
+        },
+    )
     .await?;
     info!(iterations = r.iterations, "learner done");
     Ok(())

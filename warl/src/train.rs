@@ -16,7 +16,7 @@ use warl_bus::BusConfig;
 use warl_curriculum::{CurriculumConfig, Mode};
 use warl_learner::PpoConfig;
 use warl_policy::{ModelDims, PolicyConfig};
-use warl_sim::EnvConfig;
+use warl_sim::{EnvConfig, Randomization};
 
 pub const DEFAULT_TRAIN: &str = include_str!("../../configs/train/default.toml");
 
@@ -72,6 +72,10 @@ pub struct TrainConfig {
     /// `warl distill` (the teacher-student step); absent in configs that predate it.
     #[serde(default)]
     pub distill: warl_learner::DistillConfig,
+    /// Physics drawn per episode, for `warl train`'s actors and `warl distill` (not in the
+    /// paper: off unless set; docs/deviations.md, "Domain randomisation").
+    #[serde(default, skip_serializing_if = "Randomization::is_off")]
+    pub randomization: Randomization,
 }
 
 impl TrainConfig {
@@ -135,6 +139,7 @@ impl TrainConfig {
         self.ppo.validate().context("ppo")?;
         self.curriculum.validate().context("curriculum")?;
         self.distill.validate()?;
+        self.randomization.validate("train")?;
         Ok(())
     }
 }
@@ -271,6 +276,7 @@ impl RunArgs {
             self.solver_iterations,
             Some(&self.runs_dir.join(&self.run)),
         )?;
+        env.sim.randomization = train.randomization.clone();
         let nj = env.robot.num_joints();
         let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
         let mode = train.curriculum.mode;
@@ -323,7 +329,11 @@ impl RunArgs {
 }
 
 impl Plan {
-    pub fn learner_config(&self, resume: bool) -> warl_learner::service::LearnerServiceConfig {
+    pub fn learner_config(
+        &self,
+        resume: bool,
+        fine_tune: bool,
+    ) -> warl_learner::service::LearnerServiceConfig {
         warl_learner::service::LearnerServiceConfig {
             run: self.run.clone(),
             run_dir: self.run_dir.clone(),
@@ -341,6 +351,7 @@ impl Plan {
             republish_after: Duration::from_secs_f64(self.train.run.republish_after_s),
             max_policy_lag: self.train.run.max_policy_lag,
             resume,
+            fine_tune,
             threads: match self.train.run.learner_threads {
                 0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
                 n => n,
@@ -407,7 +418,10 @@ impl Plan {
         let t = format!("{header}{}", toml::to_string_pretty(&train)?);
         let meta = serde_json::json!({
             "robot": robot, "task": task, "mode": self.mode.as_str(), "dims": self.dims,
-            "sim": {"solver_iterations": self.env.sim.solver_iterations},
+            "sim": {
+                "solver_iterations": self.env.sim.solver_iterations,
+                "randomization": self.env.sim.randomization,
+            },
         });
         // Rewritten on every start, resumes included: a crash mid-write must not truncate
         // the run's record (distill and eval read run.json).
