@@ -2,7 +2,8 @@
 # sim2sim in CI: MuJoCo from PyPI (pinned, target/sim2sim-venv) must (1) give base heights within
 # 5 cm of rapier's over 1 s of the open-loop scripts of `warl scene --open-loop` (the settled
 # stand and a crouch-and-jump) on HurdleJump and LedgeJump, and (2) run the exported committed
-# HurdleJump student for 20 episodes and report them. Success in MuJoCo is not asserted here
+# HurdleJump student for 20 episodes and report them, and (3) act like rapier's on a teacher's
+# first step, fed the o_priv it builds. Success in MuJoCo is not asserted here
 # (results/sim2sim/README.md has the comparison); the runner's working is.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,5 +30,25 @@ d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 assert d["engine"].startswith("mujoco "), d
 assert d["episodes"] == 20 and d["goal_episodes"] + d["stay_episodes"] == 20, d
 assert 0.0 <= d["success_rate"] <= 1.0, d
+PY
+# (3) A teacher (pi_j, privileged o_priv built from MuJoCo's state): from the same settled stand
+# (a stay episode from rest, noslip so that the feet settle as in rapier) its first joint
+# targets must match its rapier trace: a wrong goal offset, height scan or velocity in o_priv
+# moves them (measured: 0.014 rad apart with o_prop 0.009 apart).
+teacher=results/hurdle-jump-go2-s4
+sed -e 's/^stay_probability.*/stay_probability = 1.0/' \
+    -e 's/^reset_velocity_noise_m_s.*/reset_velocity_noise_m_s = 0.0/' "$teacher/task.toml" > "$tmp/stay.toml"
+"$WARL_BIN" export --checkpoint "$teacher" --task "$tmp/stay.toml" --out "$tmp/teacher.onnx" > /dev/null
+"$WARL_BIN" eval --checkpoint "$teacher" --task "$tmp/stay.toml" --robot go2 --episodes 1 --envs 1 \
+    --alpha 0 --trace "$tmp/rapier.jsonl" --json > /dev/null
+bash scripts/sim2sim.sh --policy "$tmp/teacher.onnx" --task "$tmp/stay.toml" --robot go2 \
+    --episodes 1 --noslip-iterations 10 --trace "$tmp/mujoco.jsonl" --json > /dev/null
+python3 - "$tmp/rapier.jsonl" "$tmp/mujoco.jsonl" <<'PY'
+import json, sys
+r, m = ([json.loads(l) for l in open(p)] for p in sys.argv[1:3])
+dq = max(abs(a - b) for a, b in zip(r[0]["joint_targets"], m[0]["joint_targets"]))
+do = max(abs(a - b) for a, b in zip(r[0]["o_prop"], m[0]["o_prop"]))
+print(f"teacher step 0: q_ref {dq:.4f} rad apart, o_prop {do:.4f} apart")
+assert do < 0.05 and dq < 0.05, (dq, do)
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

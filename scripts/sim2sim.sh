@@ -9,6 +9,8 @@
 #                      [--video out.mp4] [--filmstrip out.png] [--envs-note]
 #                      [--trace first-episode.jsonl] [--noslip-iterations N] [--contact-timeconst S]
 #   scripts/sim2sim.sh --policy P.onnx --task hurdle-jump --robot go2 --episodes N
+#   (P.onnx: a student, or a run's joint policy pi_j: a teacher, on goal tasks, fed the
+#   privileged o_priv MuJoCo's state gives: a diagnosis, not a deployable policy)
 #   scripts/sim2sim.sh --scene S.json --cross-check [--json]   # exit 1: base heights differ
 #
 # Without --scene, `--task T --robot R` run `${WARL_BIN:-target/release/warl} scene --task T

@@ -30,6 +30,11 @@ import numpy as np  # noqa: E402
 
 FORMAT = "warl-scene-v1"
 DEFAULT_SEED = 12345
+# The height scan of o_priv (task.rs SCAN_X, SCAN_Y, SCAN_SPACING).
+SCAN_X, SCAN_Y, SCAN_SPACING = 17, 11, 0.1
+# o_priv of a goal task as task.rs observe writes it, after o_prop (a teacher's input only).
+PRIV_LAYOUT = [("goal_offset_body", 3), ("orientation_error", 3),
+               ("height_scan", SCAN_X * SCAN_Y), ("base_linear_velocity_body", 3)]
 # Height of the terrain where no box lies under a point (sim/src/terrain.rs VOID_HEIGHT).
 VOID_HEIGHT = -10.0
 # RobotWorld::build drops the robot so that its lowest foot is 2 mm above z = 0.
@@ -408,6 +413,30 @@ class World:
         phi = t ** 3 / (1.0 + t ** 3)
         return np.concatenate([w_body, g, q - self.q_def, qd, [phi]]).astype(np.float32)
 
+    def observe_priv(self, d, target, q_target):
+        """o_priv of a goal task (task.rs observe, after o_prop): the goal offset and the
+        orientation error in the body frame, the 17 x 11 height scan at 0.1 m around the base
+        (turned with its heading, heights relative to the base) and the body-frame linear
+        velocity. Only a teacher (pi_j) reads it."""
+        p, quat, rot = self.base_pose(d)
+        dp = rot.T @ (target - p)
+        e = quat_mul(quat_conj(quat), q_target)
+        if e[0] < 0:
+            e = -e
+        n = float(np.linalg.norm(e[1:]))
+        e_vec = (e[1:] / n) * 2.0 * math.atan2(n, float(e[0])) if n > 1e-12 else np.zeros(3)
+        yaw = yaw_of(rot)
+        sy, cy = math.sin(yaw), math.cos(yaw)
+        heights = []
+        for ix in range(SCAN_X):
+            px = (ix - SCAN_X // 2) * SCAN_SPACING
+            for iy in range(SCAN_Y):
+                py = (iy - SCAN_Y // 2) * SCAN_SPACING
+                wx, wy = p[0] + cy * px - sy * py, p[1] + sy * px + cy * py
+                heights.append(self.terrain.height(wx, wy) - p[2])
+        v_body = rot.T @ d.qvel[self.bv:self.bv + 3]
+        return np.concatenate([dp, e_vec, heights, v_body]).astype(np.float32)
+
 
 # --------------------------------------------------------------------------------------------
 # The policy.
@@ -415,7 +444,9 @@ class World:
 
 class Policy:
     """An exported warl student: raw o_prop history (oldest first) and the command in, q_ref
-    out (the normaliser and eq. (2) are inside the graph)."""
+    out (the normaliser and eq. (2) are inside the graph). Or a run's joint policy pi_j (a
+    teacher: input `obs`, o_prop then o_priv), for a goal task: a diagnosis of whether a
+    failure in MuJoCo is the student's or the physics', not a deployable policy."""
 
     def __init__(self, path, scene):
         if not os.path.isfile(path):
@@ -439,10 +470,26 @@ class Policy:
             return UserError(f"policy `{path}` does not fit scene `{r['name']}`/"
                              f"`{scene['task']['name']}`: {why}")
 
+        self.teacher = "obs" in ins and "q_ref" in outs
+        if self.teacher:
+            priv = sum(size for _, size in PRIV_LAYOUT)
+            layout = [(x.get("name"), x.get("size")) for x in scene["obs"].get("layout", [])]
+            if scene["task"]["kind"] != "goal" or layout[len(PROP_LAYOUT):] != PRIV_LAYOUT:
+                raise bad("a teacher runs on goal tasks only, whose o_priv this runner builds "
+                          f"as {PRIV_LAYOUT}; the scene's layout is {layout}")
+            shape = ins["obs"]
+            if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != prop + priv):
+                raise bad(f"input `obs` has shape {shape}, expected [batch, {prop + priv}]")
+            if "robot" in meta and meta["robot"] != r["name"]:
+                raise bad(f"it was trained on robot `{meta['robot']}`")
+            self.history, self.prop, self.cmd_dim = 1, prop, cmd
+            self.task = meta.get("task")
+            self.name = meta.get("policy", "joint policy")
+            return
         if "o_prop_history" not in ins or "command" not in ins or "q_ref" not in outs:
             raise bad(f"expected inputs o_prop_history, command and output q_ref; it has inputs "
-                      f"{sorted(ins)} and outputs {sorted(outs)} (a teacher policy is not "
-                      "supported: it needs privileged observations)")
+                      f"{sorted(ins)} and outputs {sorted(outs)} (or, for a teacher, input obs "
+                      "and output q_ref)")
         h_shape, c_shape, q_shape = ins["o_prop_history"], ins["command"], outs["q_ref"]
         if len(h_shape) != 3 or len(c_shape) != 2 or len(q_shape) != 2:
             raise bad(f"input shapes {h_shape}, {c_shape} and output {q_shape} are not "
@@ -474,7 +521,10 @@ class Policy:
         self.name = meta.get("policy", "?")
         self.prop, self.cmd_dim = prop, cmd
 
-    def __call__(self, history, command):
+    def __call__(self, history, command, priv=None):
+        if self.teacher:
+            obs = np.concatenate([history[:, -1], priv], axis=1).astype(np.float32)
+            return self.sess.run(["q_ref"], {"obs": obs})[0]
         return self.sess.run(["q_ref"], {"o_prop_history": history, "command": command})[0]
 
 
@@ -523,14 +573,19 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
     for b0 in range(0, len(plans), batch):
         idx = list(range(b0, min(b0 + batch, len(plans))))
         k = len(idx)
+        i_of = idx
         hist = np.zeros((k, policy.history, policy.prop), np.float32)
         cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
+        priv = np.zeros((k, sum(size for _, size in PRIV_LAYOUT)), np.float32) \
+            if policy.teacher else None
         for e, i in enumerate(idx):
             d = datas[e]
             world.restore(d)
             d.qvel[world.bv:world.bv + 2] += plans[i]["v0"]  # a rigid motion of the robot
             mujoco.mj_forward(world.model, d)
             hist[e, :] = world.observe(d, 0)  # every slot holds the first o_prop
+            if priv is not None:
+                priv[e] = world.observe_priv(d, plans[i]["target"], q_target)
         record = record_first and b0 == 0
         if record:
             frames.append(datas[0].qpos.copy())
@@ -541,7 +596,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
         length = np.zeros(k, int)
         for step in range(1, steps + 1):
             act = np.flatnonzero(active)
-            q_ref = policy(hist[act], cmd[act]).astype(float)
+            q_ref = policy(hist[act], cmd[act],
+                           None if priv is None else priv[act]).astype(float)
             if trace is not None and b0 == 0 and active[0]:
                 # As `warl eval --trace`: the o_prop the policy read, the base, its q_ref.
                 trace.append({"step": step - 1,
@@ -564,6 +620,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
                 elif step < steps:
                     hist[e, :-1] = hist[e, 1:]
                     hist[e, -1] = world.observe(d, step)
+                    if priv is not None:
+                        priv[e] = world.observe_priv(d, plans[i_of[e]]["target"], q_target)
             if record and length[0] == step:
                 frames.append(datas[0].qpos.copy())
             if not active.any():
