@@ -35,6 +35,7 @@ SCAN_X, SCAN_Y, SCAN_SPACING = 17, 11, 0.1
 # o_priv of a goal task as task.rs observe writes it, after o_prop (a teacher's input only).
 PRIV_LAYOUT = [("goal_offset_body", 3), ("orientation_error", 3),
                ("height_scan", SCAN_X * SCAN_Y), ("base_linear_velocity_body", 3)]
+PRIV_DIM = sum(size for _, size in PRIV_LAYOUT)
 # Height of the terrain where no box lies under a point (sim/src/terrain.rs VOID_HEIGHT).
 VOID_HEIGHT = -10.0
 # RobotWorld::build drops the robot so that its lowest foot is 2 mm above z = 0.
@@ -472,14 +473,13 @@ class Policy:
 
         self.teacher = "obs" in ins and "q_ref" in outs
         if self.teacher:
-            priv = sum(size for _, size in PRIV_LAYOUT)
             layout = [(x.get("name"), x.get("size")) for x in scene["obs"].get("layout", [])]
             if scene["task"]["kind"] != "goal" or layout[len(PROP_LAYOUT):] != PRIV_LAYOUT:
                 raise bad("a teacher runs on goal tasks only, whose o_priv this runner builds "
                           f"as {PRIV_LAYOUT}; the scene's layout is {layout}")
             shape = ins["obs"]
-            if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != prop + priv):
-                raise bad(f"input `obs` has shape {shape}, expected [batch, {prop + priv}]")
+            if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != prop + PRIV_DIM):
+                raise bad(f"input `obs` has shape {shape}, expected [batch, {prop + PRIV_DIM}]")
             if "robot" in meta and meta["robot"] != r["name"]:
                 raise bad(f"it was trained on robot `{meta['robot']}`")
             self.history, self.prop, self.cmd_dim = 1, prop, cmd
@@ -573,11 +573,9 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
     for b0 in range(0, len(plans), batch):
         idx = list(range(b0, min(b0 + batch, len(plans))))
         k = len(idx)
-        i_of = idx
         hist = np.zeros((k, policy.history, policy.prop), np.float32)
         cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
-        priv = np.zeros((k, sum(size for _, size in PRIV_LAYOUT)), np.float32) \
-            if policy.teacher else None
+        priv = np.zeros((k, PRIV_DIM), np.float32) if policy.teacher else None
         for e, i in enumerate(idx):
             d = datas[e]
             world.restore(d)
@@ -621,7 +619,7 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
                     hist[e, :-1] = hist[e, 1:]
                     hist[e, -1] = world.observe(d, step)
                     if priv is not None:
-                        priv[e] = world.observe_priv(d, plans[i_of[e]]["target"], q_target)
+                        priv[e] = world.observe_priv(d, plans[idx[e]]["target"], q_target)
             if record and length[0] == step:
                 frames.append(datas[0].qpos.copy())
             if not active.any():
