@@ -260,11 +260,16 @@ impl Env {
     }
 
     /// Draws this episode's physics from `sim.randomization` (nothing when it is off) and
-    /// applies its friction; the motor strength acts in [`Env::simulate`].
+    /// applies its friction and terrain contact; the motor strength acts in [`Env::simulate`].
     fn randomize(&mut self, spec: &EnvSpec) {
         self.physics = spec.cfg.sim.randomization.sample(&mut self.rng);
         if let Some(mu) = self.physics.friction {
             self.rw.set_friction(mu);
+        }
+        let p = &self.physics;
+        if p.contact_frequency.is_some() || p.contact_damping.is_some() {
+            self.rw
+                .set_terrain_contact(p.contact_frequency, p.contact_damping);
         }
     }
 

@@ -509,6 +509,17 @@ impl RobotWorld {
         }
     }
 
+    /// The spring of rapier's soft contacts with the terrain (fixed bodies): natural
+    /// frequency (Hz) and damping ratio, each `None` for rapier's nominal (60 Hz, 10).
+    /// Integration parameters are not part of a [`Snapshot`]: the value holds until set again.
+    pub fn set_terrain_contact(&mut self, frequency: Option<f32>, damping: Option<f32>) {
+        let nominal = SpringCoefficients::<f32>::contact_static_defaults();
+        self.world.integration_parameters.static_contact_softness = SpringCoefficients::new(
+            frequency.unwrap_or(nominal.natural_frequency),
+            damping.unwrap_or(nominal.damping_ratio),
+        );
+    }
+
     pub fn step(&mut self) {
         self.world.step();
         self.quarantined |= !self.world.quarantine().is_empty();

@@ -29,6 +29,15 @@ pub struct Randomization {
     /// A push: every `interval_s` the whole robot gets a random horizontal velocity change.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub push: Option<Push>,
+    /// Natural frequency (Hz) of rapier's soft contact with the terrain (its
+    /// `static_contact_softness`; nominal 60 Hz). Lower is softer: the feet sink further and
+    /// the contact gives way, as MuJoCo's default contacts (timeconst 0.02 s) do.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_frequency: Option<Interval>,
+    /// Damping ratio of that contact spring (nominal 10: heavily overdamped; MuJoCo's
+    /// default `dampratio` is 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_damping: Option<Interval>,
 }
 
 /// legged_gym's `push_robots`.
@@ -46,12 +55,17 @@ pub struct EpisodePhysics {
     /// `None`: the colliders keep their own coefficients.
     pub friction: Option<f32>,
     pub motor_strength: f32,
+    /// `None`: rapier's nominal terrain contact (60 Hz, damping ratio 10) for that part.
+    pub contact_frequency: Option<f32>,
+    pub contact_damping: Option<f32>,
 }
 
 impl EpisodePhysics {
     pub const NOMINAL: Self = Self {
         friction: None,
         motor_strength: 1.0,
+        contact_frequency: None,
+        contact_damping: None,
     };
 }
 
@@ -81,6 +95,12 @@ impl Randomization {
         if let Some(m) = &self.motor_strength {
             check(file, "randomization.motor_strength", m, 0.1, 2.0)?;
         }
+        if let Some(f) = &self.contact_frequency {
+            check(file, "randomization.contact_frequency", f, 1.0, 1000.0)?;
+        }
+        if let Some(z) = &self.contact_damping {
+            check(file, "randomization.contact_damping", z, 0.05, 100.0)?;
+        }
         if let Some(p) = &self.push {
             if !(p.interval_s > 0.0 && p.interval_s.is_finite()) {
                 return Err(SimError::Invalid {
@@ -101,7 +121,8 @@ impl Randomization {
     }
 
     /// Draws one episode's physics. Draws nothing from `rng` for a field that is off, so a
-    /// configuration without randomisation keeps its episodes' random streams.
+    /// configuration without randomisation keeps its episodes' random streams (and the fields
+    /// are drawn in declaration order, so a new field leaves the older ones' draws alone).
     pub fn sample(&self, rng: &mut impl Rng) -> EpisodePhysics {
         let mut draw = |iv: &Interval| {
             if iv[0] == iv[1] {
@@ -113,6 +134,8 @@ impl Randomization {
         EpisodePhysics {
             friction: self.friction.as_ref().map(&mut draw),
             motor_strength: self.motor_strength.as_ref().map(&mut draw).unwrap_or(1.0),
+            contact_frequency: self.contact_frequency.as_ref().map(&mut draw),
+            contact_damping: self.contact_damping.as_ref().map(&mut draw),
         }
     }
 
@@ -150,6 +173,8 @@ mod tests {
             friction: Some([0.4, 1.2]),
             motor_strength: Some([0.9, 0.9]),
             push: None,
+            contact_frequency: Some([10.0, 10.0]),
+            contact_damping: None,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let fs: Vec<f32> = (0..500)
@@ -159,7 +184,9 @@ mod tests {
         // Spread over the interval, not one value.
         assert!(fs.iter().cloned().fold(f32::INFINITY, f32::min) < 0.5);
         assert!(fs.iter().cloned().fold(0.0, f32::max) > 1.1);
-        assert_eq!(r.sample(&mut rng).motor_strength, 0.9);
+        let d = r.sample(&mut rng);
+        assert_eq!(d.motor_strength, 0.9);
+        assert_eq!((d.contact_frequency, d.contact_damping), (Some(10.0), None));
     }
 
     #[test]
@@ -176,6 +203,10 @@ mod tests {
         assert!(e.contains("randomization.motor_strength"), "{e}");
         let e = parse("push = { interval_s = 0.0, max_velocity_m_s = 0.5 }").unwrap_err();
         assert!(e.contains("push.interval_s"), "{e}");
+        let e = parse("contact_frequency = [0.0, 60.0]").unwrap_err();
+        assert!(e.contains("randomization.contact_frequency"), "{e}");
+        let e = parse("contact_damping = [1.0, 500.0]").unwrap_err();
+        assert!(e.contains("randomization.contact_damping"), "{e}");
         let e = parse("frictoin = [0.5, 1.0]").unwrap_err();
         assert!(e.contains("unknown field"), "{e}");
         assert_eq!(

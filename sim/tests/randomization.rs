@@ -59,6 +59,28 @@ fn weak_motors_sag_the_stance() {
 }
 
 #[test]
+fn soft_terrain_contacts_let_the_feet_sink() {
+    let (_, nominal) = hold(Randomization::default(), 0.0, 50, 1);
+    let soft = Randomization {
+        contact_frequency: Some([5.0, 5.0]),
+        contact_damping: Some([1.0, 1.0]),
+        ..Default::default()
+    };
+    let (env, sunk) = hold(soft, 0.0, 50, 1);
+    let p = env.envs()[0].episode_physics();
+    assert_eq!(
+        (p.contact_frequency, p.contact_damping),
+        (Some(5.0), Some(1.0))
+    );
+    assert!(
+        sunk[0][2] < nominal[0][2] - 0.005,
+        "base {} on 5 Hz contacts, {} on rapier's nominal 60 Hz",
+        sunk[0][2],
+        nominal[0][2]
+    );
+}
+
+#[test]
 fn low_friction_lets_a_moving_robot_slide() {
     // The same start velocities (fixed intervals draw nothing), different friction.
     let slide = |mu: f32| {
@@ -84,7 +106,7 @@ fn draws_are_per_episode_and_pushes_move_the_robot() {
     let r = Randomization {
         friction: Some([0.3, 1.3]),
         motor_strength: Some([0.8, 1.2]),
-        push: None,
+        ..Default::default()
     };
     let mut c = EnvConfig::load("go2", "reach").unwrap();
     c.task.episode_s = 0.1; // 5 policy steps

@@ -59,6 +59,13 @@ pub struct PolicyArgs {
     /// Robustness: a factor on every joint's PD torque per episode, `K` or `LO:HI`.
     #[arg(long, value_parser = parse_interval)]
     pub motor_strength: Option<Interval>,
+    /// Physics: the natural frequency (Hz) of the feet's soft contact with the terrain per
+    /// episode, `HZ` or `LO:HI` (rapier's nominal: 60; lower is softer, as MuJoCo's contacts).
+    #[arg(long, value_parser = parse_interval)]
+    pub contact_frequency: Option<Interval>,
+    /// Physics: the damping ratio of that contact, `Z` or `LO:HI` (rapier's nominal: 10).
+    #[arg(long, value_parser = parse_interval)]
+    pub contact_damping: Option<Interval>,
 }
 
 /// `X` or `LO:HI` (a flag's interval for [`Randomization`]).
@@ -164,7 +171,7 @@ struct EvalReport {
     reset_velocity_noise_m_s: f32,
     /// rapier solver iterations of this eval (the run's own unless --solver-iterations).
     solver_iterations: usize,
-    /// --friction / --motor-strength, when given.
+    /// --friction / --motor-strength / --contact-frequency / --contact-damping, when given.
     #[serde(skip_serializing_if = "Randomization::is_off")]
     randomization: Randomization,
     checkpoint_iteration: u64,
@@ -319,11 +326,12 @@ pub fn env_config(a: &PolicyArgs) -> Result<EnvConfig> {
         a.solver_iterations,
         Some(&crate::load::trained_in(&a.checkpoint)),
     )?;
-    cfg.sim.randomization.friction = a.friction;
-    cfg.sim.randomization.motor_strength = a.motor_strength;
-    cfg.sim
-        .randomization
-        .validate("--friction/--motor-strength")?;
+    let r = &mut cfg.sim.randomization;
+    r.friction = a.friction;
+    r.motor_strength = a.motor_strength;
+    r.contact_frequency = a.contact_frequency;
+    r.contact_damping = a.contact_damping;
+    r.validate("--friction/--motor-strength/--contact-frequency/--contact-damping")?;
     Ok(cfg)
 }
 

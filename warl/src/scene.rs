@@ -23,6 +23,13 @@ pub struct SceneArgs {
     /// physics cross-check against MuJoCo).
     #[arg(long)]
     pub open_loop: bool,
+    /// Run those scripts with rapier's terrain contact at this natural frequency (Hz; nominal
+    /// 60), to see which contact stiffness matches MuJoCo's (results/sim2sim/README.md).
+    #[arg(long, requires = "open_loop")]
+    pub contact_frequency: Option<f32>,
+    /// ... and this damping ratio (nominal 10).
+    #[arg(long, requires = "open_loop")]
+    pub contact_damping: Option<f32>,
 }
 
 /// One phase of an open-loop script: until this time (s), these offsets from q_def.
@@ -142,6 +149,10 @@ pub fn run(a: SceneArgs) -> Result<()> {
     if a.open_loop {
         let mut cfg = EnvConfig::load(&a.robot, &a.task)?;
         cfg.task.reset_velocity_noise_m_s = 0.0;
+        let r = &mut cfg.sim.randomization;
+        r.contact_frequency = a.contact_frequency.map(|f| [f, f]);
+        r.contact_damping = a.contact_damping.map(|z| [z, z]);
+        r.validate("--contact-frequency/--contact-damping")?;
         v["open_loop"] = serde_json::Value::Array(open_loop(&cfg)?);
     }
     println!("{}", serde_json::to_string(&v)?);
