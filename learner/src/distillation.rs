@@ -55,6 +55,12 @@ pub struct DistillConfig {
     /// offset, 0 when staying in place), as a real robot is. Without it the stay-in-place
     /// episodes and the goal ones start from the same o_prop history with opposite labels.
     pub command: bool,
+    /// The student carries an estimator of the base linear velocity (o_priv's last entries,
+    /// which o_prop lacks), trained by regression beside the policy and fed to it (Ji et al.
+    /// 2022); see [`warl_policy::Student`].
+    pub estimator: bool,
+    /// The estimator's hidden layers.
+    pub estimator_hidden: Vec<usize>,
 }
 
 impl Default for DistillConfig {
@@ -71,6 +77,8 @@ impl Default for DistillConfig {
             dataset_iterations: 16,
             beta_iterations: 60,
             command: true,
+            estimator: false,
+            estimator_hidden: vec![256, 128],
         }
     }
 }
@@ -90,6 +98,14 @@ impl DistillConfig {
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", "needs at least one layer, each of width > 0");
+        }
+        if self.estimator
+            && (self.estimator_hidden.is_empty() || self.estimator_hidden.contains(&0))
+        {
+            return bad(
+                "estimator_hidden",
+                "needs at least one layer, each of width > 0",
+            );
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad("learning_rate", "must be finite and > 0");
@@ -129,6 +145,17 @@ pub struct DistillStats {
     pub loss_train: f32,
     /// Rows in the aggregated dataset after this iteration's were added.
     pub dataset_rows: usize,
+    /// The estimator's mean squared error over this iteration's new rows, before training
+    /// on them (None: no estimator).
+    pub estimate_loss_new: Option<f32>,
+}
+
+/// Rows of one iteration: student inputs, teacher labels, estimator targets.
+#[derive(Debug, Default)]
+struct Rows {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    v: Vec<f32>,
 }
 
 /// DAgger: the student, its optimiser, the aggregated dataset and the mixing of actions.
@@ -138,9 +165,9 @@ pub struct Distillation {
     student: Student,
     adam: Adam,
     saturation: Option<f32>,
-    /// This iteration's rows (student input, teacher label), not yet trained on.
-    pending: (Vec<f32>, Vec<f32>),
-    dataset: VecDeque<(Vec<f32>, Vec<f32>)>,
+    /// This iteration's rows, not yet trained on.
+    pending: Rows,
+    dataset: VecDeque<Rows>,
     /// One stream for the mixing and the minibatch shuffles, in that order.
     rng: ChaCha8Rng,
     iteration: u64,
@@ -160,13 +187,13 @@ impl Distillation {
         seed: u64,
     ) -> Result<Self> {
         cfg.validate()?;
-        let student = Student::new(dims, &cfg.hidden, seed)?;
+        let student = Student::new(dims, &cfg.hidden, &cfg.estimator_hidden, seed)?;
         Ok(Self {
             adam: Adam::new(cfg.learning_rate),
             cfg,
             student,
             saturation,
-            pending: (Vec::new(), Vec::new()),
+            pending: Rows::default(),
             dataset: VecDeque::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED),
             iteration: 0,
@@ -192,16 +219,26 @@ impl Distillation {
     }
 
     /// One policy step of `n` robots: records each robot's student input row (`inputs`,
-    /// `n x input_dim`) with the teacher's label (`teacher`, `n x num_joints`), and returns
-    /// the actions to execute, robot by robot the teacher's with probability beta, else the
-    /// student's.
-    pub fn act(&mut self, inputs: &[f32], teacher: &[f32], n: usize) -> Result<Vec<f32>> {
-        let nj = self.student.dims().num_joints;
-        check_len("teacher actions", teacher.len(), n * nj)?;
+    /// `n x input_dim`) with the teacher's label (`teacher`, `n x num_joints`) and the
+    /// estimator's target (`estimate`, `n x estimate_dim`: empty without an estimator), and
+    /// returns the actions to execute, robot by robot the teacher's with probability beta,
+    /// else the student's.
+    pub fn act(
+        &mut self,
+        inputs: &[f32],
+        teacher: &[f32],
+        estimate: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>> {
+        let d = self.student.dims();
+        check_len("teacher actions", teacher.len(), n * d.num_joints)?;
+        check_len("estimator targets", estimate.len(), n * d.estimate_dim)?;
+        let nj = d.num_joints;
         let beta = self.beta();
         let mut actions = self.student.act(inputs, n)?;
-        self.pending.0.extend_from_slice(inputs);
-        self.pending.1.extend_from_slice(teacher);
+        self.pending.x.extend_from_slice(inputs);
+        self.pending.y.extend_from_slice(teacher);
+        self.pending.v.extend_from_slice(estimate);
         for i in 0..n {
             if beta > 0.0 && self.rng.random::<f32>() < beta {
                 actions[i * nj..(i + 1) * nj].copy_from_slice(&teacher[i * nj..(i + 1) * nj]);
@@ -214,19 +251,18 @@ impl Distillation {
     /// beyond `dataset_iterations`) and trains `epochs` passes over it in shuffled
     /// minibatches of `minibatch` rows.
     pub fn update(&mut self) -> Result<DistillStats> {
-        let (din, nj) = (
-            self.student.dims().input_dim(),
-            self.student.dims().num_joints,
-        );
-        let (xs, ys) = std::mem::take(&mut self.pending);
-        let rows = ys.len() / nj;
+        let d = self.student.dims();
+        let (din, nj, ed) = (d.input_dim(), d.num_joints, d.estimate_dim);
+        let new = std::mem::take(&mut self.pending);
+        let rows = new.y.len() / nj;
         if rows == 0 {
             return Err(LearnerError::InvalidInput(
                 "distillation update: no rows recorded since the last one (call act first)".into(),
             ));
         }
-        let loss_new = self.loss(&xs, &ys, rows)?;
-        self.dataset.push_back((xs, ys));
+        let loss_new = self.loss(&new.x, &new.y, rows)?;
+        let estimate_loss_new = self.estimate_loss(&new.x, &new.v, rows)?;
+        self.dataset.push_back(new);
         while self.dataset.len() > self.cfg.dataset_iterations {
             self.dataset.pop_front();
         }
@@ -234,22 +270,24 @@ impl Distillation {
             .dataset
             .iter()
             .enumerate()
-            .flat_map(|(k, (_, y))| (0..y.len() / nj).map(move |r| (k, r)))
+            .flat_map(|(k, b)| (0..b.y.len() / nj).map(move |r| (k, r)))
             .collect();
         let dataset_rows = index.len();
         let (mut loss_sum, mut batches) = (0.0f64, 0usize);
-        let (mut bx, mut by) = (Vec::new(), Vec::new());
+        let mut batch = Rows::default();
         for _ in 0..self.cfg.epochs {
             index.shuffle(&mut self.rng);
             for chunk in index.chunks(self.cfg.minibatch) {
-                bx.clear();
-                by.clear();
+                batch.x.clear();
+                batch.y.clear();
+                batch.v.clear();
                 for &(k, r) in chunk {
-                    let (x, y) = &self.dataset[k];
-                    bx.extend_from_slice(&x[r * din..(r + 1) * din]);
-                    by.extend_from_slice(&y[r * nj..(r + 1) * nj]);
+                    let b = &self.dataset[k];
+                    batch.x.extend_from_slice(&b.x[r * din..(r + 1) * din]);
+                    batch.y.extend_from_slice(&b.y[r * nj..(r + 1) * nj]);
+                    batch.v.extend_from_slice(&b.v[r * ed..(r + 1) * ed]);
                 }
-                loss_sum += self.train_step(&bx, &by, chunk.len())? as f64;
+                loss_sum += self.train_step(&batch.x, &batch.y, &batch.v, chunk.len())? as f64;
                 batches += 1;
             }
         }
@@ -258,6 +296,7 @@ impl Distillation {
             loss_new,
             loss_train: (loss_sum / batches.max(1) as f64) as f32,
             dataset_rows,
+            estimate_loss_new,
         })
     }
 
@@ -272,33 +311,79 @@ impl Distillation {
         Ok(mse(&y, target, self.saturation))
     }
 
-    /// One Adam step on the mean squared error to `target`; returns the loss before it.
-    pub fn train_step(&mut self, x: &[f32], target: &[f32], n: usize) -> Result<f32> {
-        let nj = self.student.dims().num_joints;
-        check_len("student target", target.len(), n * nj)?;
-        if let Some(i) = target.iter().position(|v| !v.is_finite()) {
-            return Err(LearnerError::InvalidInput(format!(
-                "student target: non-finite value at {i}"
-            )));
+    /// The estimator's mean squared error to `target` (`n x estimate_dim`), without a step
+    /// (None: no estimator).
+    pub fn estimate_loss(&self, x: &[f32], target: &[f32], n: usize) -> Result<Option<f32>> {
+        if self.student.estimator().is_none() {
+            return Ok(None);
         }
+        let d = self.student.dims();
+        check_len("estimator target", target.len(), n * d.estimate_dim)?;
+        Ok(Some(mse(&self.student.estimate(x, n)?, target, None)))
+    }
+
+    /// One Adam step on the mean squared error to `target` (and, with an estimator, on its
+    /// error to `estimate`); returns the action loss before it. The policy reads the
+    /// estimator's output as it acts, so it learns to act on the estimate it will get; the
+    /// estimator learns from its own target only (no gradient from the action loss).
+    pub fn train_step(
+        &mut self,
+        x: &[f32],
+        target: &[f32],
+        estimate: &[f32],
+        n: usize,
+    ) -> Result<f32> {
+        let d = self.student.dims();
+        let nj = d.num_joints;
+        check_len("student target", target.len(), n * nj)?;
+        check_len("estimator target", estimate.len(), n * d.estimate_dim)?;
+        for (what, t) in [("student target", target), ("estimator target", estimate)] {
+            if let Some(i) = t.iter().position(|v| !v.is_finite()) {
+                return Err(LearnerError::InvalidInput(format!(
+                    "{what}: non-finite value at {i}"
+                )));
+            }
+        }
+        let mut params = Vec::new();
+        let mut grads = Vec::new();
+        let input = match self.student.estimator() {
+            None => self.student.input(x, n)?,
+            Some(est) => {
+                let (v, tape) = est.forward_train(&self.student.history_input(x, n)?)?;
+                let v = with_slice(&v, |s| s.to_vec())?;
+                let k = 2.0 / v.len().max(1) as f32;
+                let dv: Vec<f32> = v.iter().zip(estimate).map(|(a, b)| k * (a - b)).collect();
+                let dv = Tensor::from_vec(dv, (n, d.estimate_dim), &Device::Cpu)?;
+                for g in est.backward(&tape, &dv)? {
+                    grads.push(with_slice(&g.weight, |s| s.to_vec())?);
+                    grads.push(g.bias);
+                }
+                params.extend(
+                    est.named_vars()
+                        .into_iter()
+                        .map(|(name, var)| (format!("estimator.{name}"), var)),
+                );
+                self.student.policy_input(x, &v, n)?
+            }
+        };
         let mlp = self.student.mlp();
-        let (y, tape) = mlp.forward_train(&self.student.input(x, n)?)?;
+        let (y, tape) = mlp.forward_train(&input)?;
         let y = with_slice(&y, |s| s.to_vec())?;
         let loss = mse(&y, target, self.saturation);
         // d/dy mean((y - t)^2) = 2 (y - t) / (n * num_joints).
         let k = 2.0 / y.len() as f32;
-        let d: Vec<f32> = y
+        let dy: Vec<f32> = y
             .iter()
             .zip(target)
             .map(|(a, b)| k * err(*a, *b, self.saturation))
             .collect();
-        let d = Tensor::from_vec(d, (n, nj), &Device::Cpu)?;
-        let mut grads = Vec::with_capacity(2 * mlp.layers.len());
-        for g in mlp.backward(&tape, &d)? {
+        let dy = Tensor::from_vec(dy, (n, nj), &Device::Cpu)?;
+        for g in mlp.backward(&tape, &dy)? {
             grads.push(with_slice(&g.weight, |s| s.to_vec())?);
             grads.push(g.bias);
         }
-        self.adam.step(&mlp.named_vars(), &grads)?;
+        params.extend(mlp.named_vars());
+        self.adam.step(&params, &grads)?;
         Ok(loss)
     }
 }
@@ -331,6 +416,7 @@ mod tests {
             history: 2,
             num_joints: 2,
             command_dim: 0,
+            estimate_dim: 0,
         }
     }
 
@@ -364,10 +450,63 @@ mod tests {
         let mut s = trainer(d, &[32, 32], 3e-3, None);
         let before = s.loss(&x, &t, n).unwrap();
         for _ in 0..300 {
-            s.train_step(&x, &t, n).unwrap();
+            s.train_step(&x, &t, &[], n).unwrap();
         }
         let after = s.loss(&x, &t, n).unwrap();
         assert!(after < 0.1 * before, "loss {before} -> {after}");
+    }
+
+    #[test]
+    fn the_estimator_learns_its_target_and_the_policy_acts_on_it() {
+        // The label needs a quantity the rows hold only implicitly (a velocity: the last
+        // history step minus the first); the estimator is given it as its target.
+        let d = StudentDims {
+            estimate_dim: 1,
+            ..dims()
+        };
+        let n = 256;
+        let x = random_inputs(3, n, d);
+        let vel: Vec<f32> = x.chunks(d.input_dim()).map(|r| r[3] - r[0]).collect();
+        let t: Vec<f32> = vel.iter().flat_map(|v| [(2.0 * v).tanh(), -v]).collect();
+        let cfg = DistillConfig {
+            hidden: vec![32, 32],
+            estimator: true,
+            estimator_hidden: vec![16],
+            learning_rate: 3e-3,
+            ..Default::default()
+        };
+        let mut s = Distillation::new(cfg, d, None, 0).unwrap();
+        assert!(s.student().estimator().is_some());
+        let (before, est_before) = (
+            s.loss(&x, &t, n).unwrap(),
+            s.estimate_loss(&x, &vel, n).unwrap().unwrap(),
+        );
+        for _ in 0..300 {
+            s.train_step(&x, &t, &vel, n).unwrap();
+        }
+        let after = s.loss(&x, &t, n).unwrap();
+        let est_after = s.estimate_loss(&x, &vel, n).unwrap().unwrap();
+        assert!(
+            est_after < 0.05 * est_before,
+            "estimator {est_before} -> {est_after}"
+        );
+        assert!(after < 0.1 * before, "policy {before} -> {after}");
+        // The rows' estimator targets are checked: length and finiteness.
+        assert!(s.train_step(&x, &t, &vel[1..], n).is_err());
+        let mut bad = vel.clone();
+        bad[5] = f32::NAN;
+        let e = s.train_step(&x, &t, &bad, n).unwrap_err().to_string();
+        assert!(e.contains("estimator target") && e.contains("5"), "{e}");
+        assert!(s.act(&x, &t, &[], n).is_err(), "act needs the targets too");
+        s.act(&x, &t, &vel, n).unwrap();
+        let st = s.update().unwrap();
+        assert!(st.estimate_loss_new.is_some(), "{st:?}");
+        // Without an estimator there is no estimate loss.
+        let mut plain = trainer(dims(), &[8], 1e-3, None);
+        plain
+            .act(&x[..64 * dims().input_dim()], &t[..128], &[], 64)
+            .unwrap();
+        assert_eq!(plain.update().unwrap().estimate_loss_new, None);
     }
 
     #[test]
@@ -383,7 +522,7 @@ mod tests {
             .collect();
         let mut s = trainer(d, &[32, 32], 3e-3, Some(1.0));
         for _ in 0..300 {
-            s.train_step(&x, &t, n).unwrap();
+            s.train_step(&x, &t, &[], n).unwrap();
         }
         assert!(s.loss(&x, &t, n).unwrap() < 1e-3);
         let y = s.student().act(&x, n).unwrap();
@@ -398,9 +537,9 @@ mod tests {
         );
         // The same first step without the bound moves the weights differently.
         let mut plain = trainer(d, &[32, 32], 3e-3, None);
-        plain.train_step(&x, &t, n).unwrap();
+        plain.train_step(&x, &t, &[], n).unwrap();
         let mut sat = trainer(d, &[32, 32], 3e-3, Some(1.0));
-        sat.train_step(&x, &t, n).unwrap();
+        sat.train_step(&x, &t, &[], n).unwrap();
         assert_ne!(
             plain.student().act(&x, n).unwrap(),
             sat.student().act(&x, n).unwrap()
@@ -451,6 +590,14 @@ mod tests {
             },
             "distill.envs",
         );
+        refused(
+            DistillConfig {
+                estimator: true,
+                estimator_hidden: vec![],
+                ..d()
+            },
+            "distill.estimator_hidden",
+        );
         let c = DistillConfig::default();
         c.validate().unwrap();
         assert_eq!(c.beta(0), 1.0);
@@ -475,8 +622,8 @@ mod tests {
         let teacher = vec![5.0f32; n * d.num_joints];
         // beta 1: every robot executes the teacher's action.
         assert_eq!(dg.beta(), 1.0);
-        assert_eq!(dg.act(&x, &teacher, n).unwrap(), teacher);
-        dg.act(&x, &teacher, n).unwrap();
+        assert_eq!(dg.act(&x, &teacher, &[], n).unwrap(), teacher);
+        dg.act(&x, &teacher, &[], n).unwrap();
         let st = dg.update().unwrap();
         assert_eq!(st.dataset_rows, 2 * n);
         assert!(
@@ -485,20 +632,20 @@ mod tests {
         );
         // beta 0.5: some robots get the teacher's action, some the student's.
         assert_eq!(dg.beta(), 0.5);
-        let a = dg.act(&x, &teacher, n).unwrap();
+        let a = dg.act(&x, &teacher, &[], n).unwrap();
         let from_teacher = a.chunks(2).filter(|r| r == &[5.0, 5.0]).count();
         assert!((10..54).contains(&from_teacher), "{from_teacher} of {n}");
         assert_eq!(dg.update().unwrap().dataset_rows, 3 * n);
         // beta 0: the student's own; the window drops the first iteration.
         assert_eq!(dg.beta(), 0.0);
-        let a = dg.act(&x, &teacher, n).unwrap();
+        let a = dg.act(&x, &teacher, &[], n).unwrap();
         assert_eq!(a, dg.student().act(&x, n).unwrap());
         assert_eq!(dg.update().unwrap().dataset_rows, 2 * n);
         assert_eq!(dg.iteration(), 3);
         let e = dg.update().unwrap_err().to_string();
         assert!(e.contains("no rows"), "{e}");
         assert!(
-            dg.act(&x, &teacher[1..], n).is_err(),
+            dg.act(&x, &teacher[1..], &[], n).is_err(),
             "label length checked"
         );
     }

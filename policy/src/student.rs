@@ -8,6 +8,12 @@
 //! first `prop_dim` entries, `warl_sim::task::obs_dims`), oldest step first, then the
 //! command: the student keeps the teacher's normaliser for those dims, so no statistics have
 //! to be re-learnt.
+//!
+//! Optionally the student carries an estimator (Ji et al. 2022, "Concurrent training of a
+//! control policy and a state estimator"): a second MLP that infers `estimate_dim` entries
+//! of o_priv a real robot does not measure (the base linear velocity) from the same history,
+//! fed to the policy after the command. It is trained by regression on the teacher's
+//! observation while the policy is distilled.
 
 use std::collections::{BTreeMap, HashMap};
 
@@ -36,43 +42,94 @@ pub struct StudentDims {
     /// or 0: a student that is not told its command; students saved before it existed).
     #[serde(default)]
     pub command_dim: usize,
+    /// Entries the estimator infers from the history and appends to the policy's input
+    /// (the base linear velocity in the body frame, normalised as the teacher saw it), or 0:
+    /// no estimator (students saved before it existed).
+    #[serde(default)]
+    pub estimate_dim: usize,
 }
 
 impl StudentDims {
+    /// One input row: the o_prop history, then the command.
     pub fn input_dim(&self) -> usize {
-        self.prop_dim * self.history + self.command_dim
+        self.history_dim() + self.command_dim
+    }
+
+    /// The o_prop history part of a row (the estimator's input).
+    pub fn history_dim(&self) -> usize {
+        self.prop_dim * self.history
+    }
+
+    /// The policy network's input: a row, then the estimate.
+    pub fn policy_input_dim(&self) -> usize {
+        self.input_dim() + self.estimate_dim
     }
 }
 
-/// pi_s: an ELU MLP from `history` stacked o_prop rows and the command to the joint action mean.
+/// pi_s: an ELU MLP from `history` stacked o_prop rows and the command (and, with an
+/// estimator, its estimate) to the joint action mean.
 #[derive(Debug)]
 pub struct Student {
     dims: StudentDims,
     hidden: Vec<usize>,
+    estimator_hidden: Vec<usize>,
     mlp: Mlp,
+    estimator: Option<Mlp>,
     device: Device,
 }
 
 impl Student {
-    pub fn new(dims: StudentDims, hidden: &[usize], seed: u64) -> Result<Self> {
+    /// A fresh student; `estimator_hidden` sizes the estimator's layers when
+    /// `dims.estimate_dim > 0` (ignored otherwise).
+    pub fn new(
+        dims: StudentDims,
+        hidden: &[usize],
+        estimator_hidden: &[usize],
+        seed: u64,
+    ) -> Result<Self> {
         let ok = |v: usize| (1..=MAX_WIDTH).contains(&v);
+        let has_est = dims.estimate_dim > 0;
         let sane = ok(dims.prop_dim)
             && ok(dims.num_joints)
             && dims.command_dim <= MAX_WIDTH
+            && dims.estimate_dim <= MAX_WIDTH
             && (1..=MAX_HISTORY).contains(&dims.history)
-            && hidden.iter().all(|w| ok(*w));
+            && hidden.iter().all(|w| ok(*w))
+            && (!has_est
+                || (!estimator_hidden.is_empty() && estimator_hidden.iter().all(|w| ok(*w))));
         if !sane {
             return Err(PolicyError::InvalidInput(format!(
-                "student dims {dims:?} / hidden {hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY}, command_dim 0..={MAX_WIDTH})"
+                "student dims {dims:?} / hidden {hidden:?} / estimator_hidden {estimator_hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY}, command_dim and estimate_dim 0..={MAX_WIDTH}; an estimator needs at least one layer)"
             )));
         }
         let device = Device::Cpu;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mlp = Mlp::new(dims.input_dim(), hidden, dims.num_joints, &mut rng, &device)?;
+        // The policy first: without an estimator the weights are those of earlier students.
+        let mlp = Mlp::new(
+            dims.policy_input_dim(),
+            hidden,
+            dims.num_joints,
+            &mut rng,
+            &device,
+        )?;
+        let (estimator, estimator_hidden) = if has_est {
+            let e = Mlp::new(
+                dims.history_dim(),
+                estimator_hidden,
+                dims.estimate_dim,
+                &mut rng,
+                &device,
+            )?;
+            (Some(e), estimator_hidden.to_vec())
+        } else {
+            (None, Vec::new())
+        };
         Ok(Self {
             dims,
             hidden: hidden.to_vec(),
+            estimator_hidden,
             mlp,
+            estimator,
             device,
         })
     }
@@ -81,14 +138,28 @@ impl Student {
         self.dims
     }
 
-    /// pi_s's network (the distillation's backward pass runs through it).
+    /// pi_s's policy network (policy input -> joint action means; the distillation's
+    /// backward pass runs through it).
     pub fn mlp(&self) -> &Mlp {
         &self.mlp
     }
 
-    /// pi_s's layers (input row -> joint action means), for export: ELU after each but the last.
+    /// The estimator (o_prop history -> estimate), if the student has one.
+    pub fn estimator(&self) -> Option<&Mlp> {
+        self.estimator.as_ref()
+    }
+
+    /// pi_s's policy layers (policy input -> joint action means), for export: ELU after each
+    /// but the last.
     pub fn layers(&self) -> Result<Vec<crate::mlp::DenseLayer>> {
         self.mlp.dense_layers()
+    }
+
+    /// The estimator's layers (o_prop history -> estimate; empty without one), for export.
+    pub fn estimator_layers(&self) -> Result<Vec<crate::mlp::DenseLayer>> {
+        self.estimator
+            .as_ref()
+            .map_or_else(|| Ok(Vec::new()), Mlp::dense_layers)
     }
 
     /// `n` input rows as a tensor, their length and finiteness checked.
@@ -96,19 +167,72 @@ impl Student {
         crate::model::batch_input("student input", x, n, self.dims.input_dim(), &self.device)
     }
 
+    /// The history part of `n` input rows (the estimator's input) as a tensor.
+    pub fn history_input(&self, x: &[f32], n: usize) -> Result<Tensor> {
+        let (w, hd) = (self.dims.input_dim(), self.dims.history_dim());
+        check_len("student input", x.len(), n * w)?;
+        let h: Vec<f32> = x.chunks(w).flat_map(|r| &r[..hd]).copied().collect();
+        crate::model::batch_input("student history", &h, n, hd, &self.device)
+    }
+
+    /// The estimator's output for `n` input rows (`n x estimate_dim`; empty without one).
+    pub fn estimate(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
+        match &self.estimator {
+            None => Ok(Vec::new()),
+            Some(e) => with_slice(&e.forward(&self.history_input(x, n)?)?, |s| s.to_vec()),
+        }
+    }
+
+    /// The policy's input for `n` rows: each row, then its estimate (`n x estimate_dim`).
+    pub fn policy_input(&self, x: &[f32], estimate: &[f32], n: usize) -> Result<Tensor> {
+        let (w, ed) = (self.dims.input_dim(), self.dims.estimate_dim);
+        check_len("student input", x.len(), n * w)?;
+        check_len("student estimate", estimate.len(), n * ed)?;
+        if ed == 0 {
+            return self.input(x, n);
+        }
+        let mut v = Vec::with_capacity(n * (w + ed));
+        for (r, e) in x.chunks(w).zip(estimate.chunks(ed)) {
+            v.extend_from_slice(r);
+            v.extend_from_slice(e);
+        }
+        crate::model::batch_input(
+            "student policy input",
+            &v,
+            n,
+            self.dims.policy_input_dim(),
+            &self.device,
+        )
+    }
+
     /// Joint action means for `n` input rows.
     pub fn act(&self, x: &[f32], n: usize) -> Result<Vec<f32>> {
-        let y = self.mlp.forward(&self.input(x, n)?)?;
+        let inp = if self.estimator.is_some() {
+            let est = self.estimate(x, n)?;
+            self.policy_input(x, &est, n)?
+        } else {
+            self.input(x, n)?
+        };
+        let y = self.mlp.forward(&inp)?;
         with_slice(&y, |s| s.to_vec())
     }
 
     /// Weights (safetensors), with the dims and hidden sizes as metadata.
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>> {
-        let arrays = st::arrays_of(self.mlp.named_vars(), "pi_s.")?;
+        let mut arrays = st::arrays_of(self.mlp.named_vars(), "pi_s.")?;
+        if let Some(e) = &self.estimator {
+            arrays.extend(st::arrays_of(e.named_vars(), EST_PREFIX)?);
+        }
         let mut meta = HashMap::new();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("dims".into(), serde_json::to_string(&self.dims)?);
         meta.insert("hidden".into(), serde_json::to_string(&self.hidden)?);
+        if self.estimator.is_some() {
+            meta.insert(
+                "estimator_hidden".into(),
+                serde_json::to_string(&self.estimator_hidden)?,
+            );
+        }
         st::encode(&arrays, meta)
     }
 
@@ -124,12 +248,15 @@ impl Student {
                 "metadata `hidden` {hidden:?}: needs layers of width > 0"
             )));
         }
-        let s = Self::new(dims, &hidden, 0)?;
+        let estimator_hidden: Vec<usize> = match meta.get("estimator_hidden") {
+            Some(v) => serde_json::from_str(v)?,
+            None => Vec::new(),
+        };
+        let s = Self::new(dims, &hidden, &estimator_hidden, 0)?;
         let want: BTreeMap<String, Vec<usize>> = s
-            .mlp
             .named_vars()
             .into_iter()
-            .map(|(n, v)| (format!("pi_s.{n}"), v.dims().to_vec()))
+            .map(|(n, v)| (n, v.dims().to_vec()))
             .collect();
         st::check_layout("student weights", &want, &arrays)?;
         if let Some((name, _)) = arrays
@@ -140,13 +267,34 @@ impl Student {
                 "tensor `{name}` holds non-finite values"
             )));
         }
-        for (name, var) in s.mlp.named_vars() {
-            let a = &arrays[&format!("pi_s.{name}")];
+        for (name, var) in s.named_vars() {
+            let a = &arrays[&name];
             var.set(&Tensor::from_slice(&a.data, a.shape.as_slice(), &s.device)?)?;
         }
         Ok(s)
     }
+
+    /// Every parameter under its file name (`pi_s.*`, then `pi_s_est.*`).
+    fn named_vars(&self) -> Vec<(String, candle_core::Var)> {
+        let mut v: Vec<_> = self
+            .mlp
+            .named_vars()
+            .into_iter()
+            .map(|(n, var)| (format!("pi_s.{n}"), var))
+            .collect();
+        if let Some(e) = &self.estimator {
+            v.extend(
+                e.named_vars()
+                    .into_iter()
+                    .map(|(n, var)| (format!("{EST_PREFIX}{n}"), var)),
+            );
+        }
+        v
+    }
 }
+
+/// Name prefix of the estimator's tensors in the weights file.
+const EST_PREFIX: &str = "pi_s_est.";
 
 /// The student's input rows of `n` robots: the last `history` o_prop rows, oldest first,
 /// then the episode's command (`command_dim` entries).
@@ -231,6 +379,7 @@ mod tests {
             history: 2,
             num_joints: 2,
             command_dim: 0,
+            estimate_dim: 0,
         }
     }
 
@@ -240,6 +389,7 @@ mod tests {
             history,
             num_joints: 1,
             command_dim,
+            estimate_dim: 0,
         }
     }
 
@@ -264,7 +414,72 @@ mod tests {
         let d: StudentDims =
             serde_json::from_str(r#"{"prop_dim":31,"history":5,"num_joints":12}"#).unwrap();
         assert_eq!(d.command_dim, 0);
+        assert_eq!(d.estimate_dim, 0);
         assert_eq!(d.input_dim(), 155);
+        assert_eq!(d.policy_input_dim(), 155);
+    }
+
+    #[test]
+    fn an_estimator_reads_the_history_and_feeds_the_policy() {
+        let d = StudentDims {
+            prop_dim: 3,
+            history: 2,
+            num_joints: 2,
+            command_dim: 1,
+            estimate_dim: 3,
+        };
+        assert_eq!((d.input_dim(), d.policy_input_dim()), (7, 10));
+        let s = Student::new(d, &[8], &[6, 4], 5).unwrap();
+        let est = s.estimator().expect("an estimator");
+        assert_eq!(
+            est.layers[0].weight.dims(),
+            &[6, 6],
+            "reads the history only"
+        );
+        assert_eq!(s.mlp().layers[0].weight.dims(), &[8, 10]);
+        let x: Vec<f32> = (0..2 * 7).map(|i| (i as f32 * 0.37).sin()).collect();
+        // The estimate depends on the history, not on the command.
+        let mut other_cmd = x.clone();
+        other_cmd[6] += 1.0;
+        other_cmd[13] -= 1.0;
+        let e = s.estimate(&x, 2).unwrap();
+        assert_eq!(e.len(), 6);
+        assert_eq!(e, s.estimate(&other_cmd, 2).unwrap());
+        // act = policy([row, estimate]).
+        let by_hand = s
+            .mlp()
+            .forward(&s.policy_input(&x, &e, 2).unwrap())
+            .unwrap();
+        assert_eq!(
+            s.act(&x, 2).unwrap(),
+            by_hand.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        );
+        let back = Student::from_safetensors_bytes(&s.to_safetensors_bytes().unwrap()).unwrap();
+        assert_eq!(back.dims(), d);
+        assert_eq!(back.act(&x, 2).unwrap(), s.act(&x, 2).unwrap());
+        assert_eq!(back.estimate(&x, 2).unwrap(), e);
+        // A file whose estimator tensors are missing is refused by name.
+        let plain = Student::new(
+            StudentDims {
+                estimate_dim: 0,
+                ..d
+            },
+            &[8],
+            &[],
+            5,
+        )
+        .unwrap();
+        let (arrays, mut meta) = st::decode(&plain.to_safetensors_bytes().unwrap()).unwrap();
+        meta.insert("dims".into(), serde_json::to_string(&d).unwrap());
+        meta.insert("estimator_hidden".into(), "[6, 4]".into());
+        let e = Student::from_safetensors_bytes(&st::encode(&arrays, meta).unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pi_s"), "{e}");
+        assert!(
+            Student::new(d, &[8], &[], 0).is_err(),
+            "an estimator needs layers"
+        );
     }
 
     #[test]
@@ -284,7 +499,7 @@ mod tests {
 
     #[test]
     fn safetensors_round_trip_and_bad_inputs() {
-        let s = Student::new(dims(), &[8], 4).unwrap();
+        let s = Student::new(dims(), &[8], &[], 4).unwrap();
         let x = vec![0.3f32; 2 * dims().input_dim()];
         let bytes = s.to_safetensors_bytes().unwrap();
         let back = Student::from_safetensors_bytes(&bytes).unwrap();
@@ -312,9 +527,10 @@ mod tests {
             history: usize::MAX,
             num_joints: 12,
             command_dim: 0,
+            estimate_dim: 0,
         };
         assert!(
-            Student::new(huge, &[8], 0).is_err(),
+            Student::new(huge, &[8], &[], 0).is_err(),
             "no overflow, no allocation"
         );
     }

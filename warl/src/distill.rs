@@ -72,6 +72,10 @@ struct DistillLine {
     /// Mean training loss over this iteration's minibatches.
     loss_train: f32,
     dataset_rows: usize,
+    /// The estimator's mean squared error on this iteration's new rows, before training (in
+    /// the teacher's normalised units; absent without an estimator).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    estimate_loss_new: Option<f32>,
     episodes: usize,
     /// Success of the episodes that ended this iteration (mixed control while beta > 0).
     success_rate: Option<f64>,
@@ -146,7 +150,10 @@ pub fn run(a: DistillArgs) -> Result<()> {
         history: cfg.history,
         num_joints: nj,
         command_dim: if cfg.command { COMMAND_DIM } else { 0 },
+        estimate_dim: if cfg.estimator { ESTIMATE.1 } else { 0 },
     };
+    // The estimator's target: the base velocity in the teacher's normalised observation.
+    let est_at = estimate_offset(env.spec.cfg.task.kind, nj)?;
     // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
     let saturation = Some(1.0 / env.spec.cfg.sim.lambda_joint);
     let mut dagger = Distillation::new(cfg.clone(), dims, saturation, a.seed)?;
@@ -190,7 +197,15 @@ pub fn run(a: DistillArgs) -> Result<()> {
         let (mut episodes, mut successes) = (0usize, 0usize);
         for _ in 0..cfg.steps_per_iteration {
             let (label, _) = teacher.act_deterministic(&obs, n)?;
-            let actions = dagger.act(hist.rows(), &label, n)?;
+            let v: Vec<f32> = if dims.estimate_dim > 0 {
+                obs.chunks(od)
+                    .flat_map(|r| &r[est_at..est_at + ESTIMATE.1])
+                    .copied()
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let actions = dagger.act(hist.rows(), &label, &v, n)?;
             let out = env.step(&actions)?;
             episodes += out.episodes.len();
             successes += out.episodes.iter().filter(|e| e.success).count();
@@ -207,6 +222,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             loss_new: stats.loss_new,
             loss_train: stats.loss_train,
             dataset_rows: stats.dataset_rows,
+            estimate_loss_new: stats.estimate_loss_new,
             episodes,
             success_rate: (episodes > 0).then(|| successes as f64 / episodes as f64),
             collect_time_s,
@@ -273,6 +289,29 @@ fn save(
     write_atomic(
         &a.out.join("student.json"),
         &serde_json::to_vec_pretty(&meta)?,
+    )
+}
+
+/// The o_priv segment the estimator learns (`warl_sim::task::obs_layout`'s name, size).
+pub const ESTIMATE: (&str, usize) = ("base_linear_velocity_body", 3);
+
+/// Where [`ESTIMATE`] starts in the observation of a task of `kind`.
+pub fn estimate_offset(kind: warl_sim::TaskKind, num_joints: usize) -> Result<usize> {
+    let mut at = 0;
+    for (name, size) in warl_sim::task::obs_layout(kind, num_joints) {
+        if name == ESTIMATE.0 {
+            anyhow::ensure!(
+                size == ESTIMATE.1,
+                "observation segment `{name}` has {size} entries, the estimator expects {}",
+                ESTIMATE.1
+            );
+            return Ok(at);
+        }
+        at += size;
+    }
+    anyhow::bail!(
+        "the observation has no `{}` segment for the estimator",
+        ESTIMATE.0
     )
 }
 

@@ -68,6 +68,8 @@ pub struct Exportable {
     pub kind: &'static str,
     pub net: Network,
     pub layers: Vec<DenseLayer>,
+    /// The student's estimator (normalised history -> estimate; empty: none).
+    pub estimator: Vec<DenseLayer>,
     pub norm: ObsNormalizer,
     /// Student: o_prop steps per input (1 for the joint policy, whose input is one `obs`).
     pub history: usize,
@@ -94,6 +96,7 @@ impl Exportable {
             Self {
                 kind: "student",
                 layers: student.layers()?,
+                estimator: student.estimator_layers()?,
                 net: Network::Student(student),
                 norm,
                 history: d.history,
@@ -111,6 +114,7 @@ impl Exportable {
             Self {
                 kind: "joint_policy",
                 layers: model.joint_policy_layers()?,
+                estimator: Vec::new(),
                 net: Network::JointPolicy(model),
                 norm,
                 history: 1,
@@ -127,14 +131,24 @@ impl Exportable {
             e.norm.dim(),
             e.step_dim
         );
-        let want = e.history * e.step_dim + e.command_dim;
+        let est_dim = e.estimator.last().map_or(0, |l| l.out_dim);
+        let want = e.history * e.step_dim + e.command_dim + est_dim;
         anyhow::ensure!(
             e.layers.first().map(|l| l.in_dim) == Some(want),
-            "--checkpoint: the network reads {:?} inputs, history {} x {} + command {} = {want}",
+            "--checkpoint: the network reads {:?} inputs, history {} x {} + command {} + estimate {est_dim} = {want}",
             e.layers.first().map(|l| l.in_dim),
             e.history,
             e.step_dim,
             e.command_dim
+        );
+        anyhow::ensure!(
+            e.estimator
+                .first()
+                .is_none_or(|l| l.in_dim == e.history * e.step_dim),
+            "--checkpoint: the estimator reads {:?} inputs, the history has {} x {}",
+            e.estimator.first().map(|l| l.in_dim),
+            e.history,
+            e.step_dim
         );
         Ok(e)
     }
@@ -199,6 +213,7 @@ pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
     if e.kind == "student" {
         let shape = g.constant_i64("flat", &[-1, (e.history * e.step_dim) as i64]);
         h = g.node("Reshape", &[&h, &shape], vec![]);
+        let flat = h.clone();
         if e.command_dim > 0 {
             let c = g.input(
                 "command",
@@ -207,17 +222,13 @@ pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
             );
             h = g.node("Concat", &[&h, &c], vec![attr_i("axis", 1)]);
         }
-    }
-    let last = e.layers.len() - 1;
-    for (i, l) in e.layers.iter().enumerate() {
-        let w = g.constant(&format!("w{i}"), &[l.out_dim, l.in_dim], &l.weight);
-        let b = g.constant(&format!("b{i}"), &[l.out_dim], &l.bias);
-        h = g.node("Gemm", &[&h, &w, &b], vec![attr_i("transB", 1)]);
-        if i < last {
-            h = g.node("Elu", &[&h], vec![attr_f("alpha", 1.0)]);
+        if !e.estimator.is_empty() {
+            // The estimator reads the normalised history; its estimate follows the command.
+            let v = mlp(&mut g, "est_", &e.estimator, flat);
+            h = g.node("Concat", &[&h, &v], vec![attr_i("axis", 1)]);
         }
     }
-    let actions = h;
+    let actions = mlp(&mut g, "", &e.layers, h);
     // Eq. (2) with warl's clamps.
     let lam = g.constant("lambda_joint", &[], &[lambda_joint]);
     let one_lo = g.constant("minus_one", &[], &[-1.0]);
@@ -245,6 +256,20 @@ pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
         "joint targets (rad): clamp(q_def + q_range * clip(lambda_joint * a, -1, 1), q_lo, q_hi)",
     );
     g
+}
+
+/// Gemm (+ Elu but after the last) nodes of `layers` on `h`, constants named `{prefix}w{i}`.
+fn mlp(g: &mut GraphBuilder, prefix: &str, layers: &[DenseLayer], mut h: String) -> String {
+    let last = layers.len().saturating_sub(1);
+    for (i, l) in layers.iter().enumerate() {
+        let w = g.constant(&format!("{prefix}w{i}"), &[l.out_dim, l.in_dim], &l.weight);
+        let b = g.constant(&format!("{prefix}b{i}"), &[l.out_dim], &l.bias);
+        h = g.node("Gemm", &[&h, &w, &b], vec![attr_i("transB", 1)]);
+        if i < last {
+            h = g.node("Elu", &[&h], vec![attr_f("alpha", 1.0)]);
+        }
+    }
+    h
 }
 
 /// The file's metadata: everything a robot-side runner needs besides the graph.
@@ -303,6 +328,15 @@ fn metadata(e: &Exportable, spec: &EnvSpec) -> Result<Vec<(String, String)>> {
             "history_reset",
             "after a reset every history slot holds the first o_prop".into(),
         ));
+        if let Some(l) = e.estimator.last() {
+            m.push((
+                "estimator",
+                format!(
+                    "an MLP from the normalised history to {} entries (the base linear velocity in the body frame, normalised), appended to the policy's input after the command",
+                    l.out_dim
+                ),
+            ));
+        }
     }
     Ok(m.into_iter().map(|(k, v)| (k.to_string(), v)).collect())
 }

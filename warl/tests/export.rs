@@ -136,6 +136,68 @@ fn the_student_runs_in_tract_as_in_warl() {
 }
 
 #[test]
+fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
+    // A short `warl distill` of the committed teacher with `[distill] estimator = true`: the
+    // file then holds the estimator's MLP on the history and the concatenation feeding its
+    // estimate to the policy; tract must reproduce warl's forward through both.
+    let tmp = TempDir::new("export-estimator");
+    let int = |v: i64| toml::Value::Integer(v);
+    let cfg = train_config(
+        tmp.path(),
+        "distill.toml",
+        &[
+            ("distill.estimator", toml::Value::Boolean(true)),
+            (
+                "distill.estimator_hidden",
+                toml::Value::Array(vec![int(16)]),
+            ),
+            ("distill.hidden", toml::Value::Array(vec![int(32)])),
+            ("distill.envs", int(8)),
+            ("distill.steps_per_iteration", int(8)),
+            ("distill.history", int(3)),
+        ],
+    );
+    let out = tmp.join("student");
+    let r = warl(
+        &args(&[
+            "distill",
+            "--teacher",
+            &hurdle().display().to_string(),
+            "--task",
+            &hurdle().join("task.toml").display().to_string(),
+            "--config",
+            &cfg.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--iterations",
+            "2",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
+    let meta = read_json(&out.join("student.json"));
+    assert_eq!(meta["dims"]["estimate_dim"], 3, "{meta}");
+    let log = std::fs::read_to_string(out.join("distill.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    assert!(
+        first["estimate_loss_new"].as_f64().unwrap() > 0.0,
+        "{first}"
+    );
+    let (onnx, s) = export(&tmp, &out, "estimator");
+    assert_eq!(
+        s["input_names"],
+        serde_json::json!(["o_prop_history", "command"]),
+        "the estimator adds no input"
+    );
+    let (da, dq) = tract_vs_warl(&onnx, &s);
+    eprintln!("estimator student: max relative |diff| actions {da:e}, max |diff| q_ref {dq:e}");
+    assert!(da <= 1e-5, "actions differ by {da}");
+    assert!(dq <= 1e-5, "q_ref differs by {dq}");
+}
+
+#[test]
 fn the_joint_policy_runs_in_tract_as_in_warl_and_carries_its_metadata() {
     let tmp = TempDir::new("export-teacher");
     let (onnx, s) = export(&tmp, &hurdle(), "teacher");
