@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # An exported policy in a second ONNX runtime: `warl export` writes the committed HurdleJump
-# student and joint policy with 1000 random inputs and warl's own outputs for them, and
+# student, joint policy and student with a velocity estimator with 1000 random inputs and warl's own outputs for them, and
 # onnxruntime (PyPI, pinned in scripts/python/requirements-onnx.txt, installed once into
-# target/onnx-venv) must give the same numbers. One JSON line per file; exit 0 when both match.
+# target/onnx-venv) must give the same numbers. One JSON line per file; exit 0 when all match.
 #
 #   scripts/onnx-check.sh                      # builds target/release/warl if needed
 #   WARL_BIN=/path/to/warl scripts/onnx-check.sh
@@ -26,7 +26,8 @@ tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-onnx.XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
 run=results/hurdle-jump-go2
 status=0
-for c in "$run/student/cmd-r4task-h25:student" "$run:joint_policy"; do
+for c in "$run/student/cmd-r4task-h25:student" "$run:joint_policy" \
+    "results/hurdle-jump-go2-s4-drc/student-estimator:student_estimator"; do
     ckpt=${c%%:*} name=${c##*:}
     "$WARL_BIN" export --checkpoint "$ckpt" --task "$run/task.toml" --out "$tmp/$name.onnx" \
         --samples 1000 --samples-out "$tmp/$name.json" > /dev/null
