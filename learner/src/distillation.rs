@@ -354,10 +354,7 @@ impl Distillation {
                 let k = 2.0 / v.len().max(1) as f32;
                 let dv: Vec<f32> = v.iter().zip(estimate).map(|(a, b)| k * (a - b)).collect();
                 let dv = Tensor::from_vec(dv, (n, d.estimate_dim), &Device::Cpu)?;
-                for g in est.backward(&tape, &dv)? {
-                    grads.push(with_slice(&g.weight, |s| s.to_vec())?);
-                    grads.push(g.bias);
-                }
+                push_grads(&mut grads, est.backward(&tape, &dv)?)?;
                 params.extend(
                     est.named_vars()
                         .into_iter()
@@ -378,14 +375,21 @@ impl Distillation {
             .map(|(a, b)| k * err(*a, *b, self.saturation))
             .collect();
         let dy = Tensor::from_vec(dy, (n, nj), &Device::Cpu)?;
-        for g in mlp.backward(&tape, &dy)? {
-            grads.push(with_slice(&g.weight, |s| s.to_vec())?);
-            grads.push(g.bias);
-        }
+        push_grads(&mut grads, mlp.backward(&tape, &dy)?)?;
         params.extend(mlp.named_vars());
         self.adam.step(&params, &grads)?;
         Ok(loss)
     }
+}
+
+/// Appends each layer's weight and bias gradients, in [`warl_policy::mlp::Mlp::named_vars`]'s
+/// order (what [`Adam::step`] pairs them with).
+fn push_grads(grads: &mut Vec<Vec<f32>>, layers: Vec<warl_policy::mlp::LayerGrad>) -> Result<()> {
+    for g in layers {
+        grads.push(with_slice(&g.weight, |s| s.to_vec())?);
+        grads.push(g.bias);
+    }
+    Ok(())
 }
 
 fn mse(y: &[f32], t: &[f32], saturation: Option<f32>) -> f32 {

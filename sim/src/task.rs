@@ -208,8 +208,24 @@ pub fn obs_layout(kind: TaskKind, num_joints: usize) -> Vec<(&'static str, usize
             ("height_scan", SCAN_POINTS),
         ]);
     }
-    v.push(("base_linear_velocity_body", 3));
+    v.push((BASE_VELOCITY, 3));
     v
+}
+
+/// [`obs_layout`]'s name of the base linear velocity (o_priv's last segment; the student's
+/// estimator target, `warl distill`).
+pub const BASE_VELOCITY: &str = "base_linear_velocity_body";
+
+/// Offset and size of segment `name` in [`obs_layout`], if the task's observation has it.
+pub fn obs_segment(kind: TaskKind, num_joints: usize, name: &str) -> Option<(usize, usize)> {
+    let mut at = 0;
+    for (n, size) in obs_layout(kind, num_joints) {
+        if n == name {
+            return Some((at, size));
+        }
+        at += size;
+    }
+    None
 }
 
 /// Sizes of o_prop and o_priv (the sums of [`obs_layout`]'s two parts).

@@ -126,6 +126,13 @@ pub fn run(a: DistillArgs) -> Result<()> {
     // labels under physics drawn per episode.
     env_cfg.sim.randomization = randomization.clone();
     let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
+    // The estimator's target: the base velocity in the teacher's normalised observation.
+    let (est_at, est_len) = warl_sim::task::obs_segment(
+        env_cfg.task.kind,
+        env_cfg.robot.num_joints(),
+        warl_sim::task::BASE_VELOCITY,
+    )
+    .context("the observation has no base velocity for the estimator")?;
     let n = cfg.envs;
     let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;
     let (od, nj) = (env.obs_dim(), env.num_joints());
@@ -150,10 +157,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
         history: cfg.history,
         num_joints: nj,
         command_dim: if cfg.command { COMMAND_DIM } else { 0 },
-        estimate_dim: if cfg.estimator { ESTIMATE.1 } else { 0 },
+        estimate_dim: if cfg.estimator { est_len } else { 0 },
     };
-    // The estimator's target: the base velocity in the teacher's normalised observation.
-    let est_at = estimate_offset(env.spec.cfg.task.kind, nj)?;
     // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
     let saturation = Some(1.0 / env.spec.cfg.sim.lambda_joint);
     let mut dagger = Distillation::new(cfg.clone(), dims, saturation, a.seed)?;
@@ -199,7 +204,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             let (label, _) = teacher.act_deterministic(&obs, n)?;
             let v: Vec<f32> = if dims.estimate_dim > 0 {
                 obs.chunks(od)
-                    .flat_map(|r| &r[est_at..est_at + ESTIMATE.1])
+                    .flat_map(|r| &r[est_at..est_at + est_len])
                     .copied()
                     .collect()
             } else {
@@ -289,29 +294,6 @@ fn save(
     write_atomic(
         &a.out.join("student.json"),
         &serde_json::to_vec_pretty(&meta)?,
-    )
-}
-
-/// The o_priv segment the estimator learns (`warl_sim::task::obs_layout`'s name, size).
-pub const ESTIMATE: (&str, usize) = ("base_linear_velocity_body", 3);
-
-/// Where [`ESTIMATE`] starts in the observation of a task of `kind`.
-pub fn estimate_offset(kind: warl_sim::TaskKind, num_joints: usize) -> Result<usize> {
-    let mut at = 0;
-    for (name, size) in warl_sim::task::obs_layout(kind, num_joints) {
-        if name == ESTIMATE.0 {
-            anyhow::ensure!(
-                size == ESTIMATE.1,
-                "observation segment `{name}` has {size} entries, the estimator expects {}",
-                ESTIMATE.1
-            );
-            return Ok(at);
-        }
-        at += size;
-    }
-    anyhow::bail!(
-        "the observation has no `{}` segment for the estimator",
-        ESTIMATE.0
     )
 }
 
