@@ -24,9 +24,9 @@ if [[ -z "${WARL_BIN:-}" ]]; then
 fi
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-onnx.XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
-run=results/hurdle-jump-go2
+run=results/hurdle-jump-go2-s4
 status=0
-for c in "$run/student/cmd-r4task-h25:student" "$run:joint_policy" \
+for c in "$run/student:student" "$run:joint_policy" \
     "results/hurdle-jump-go2-s4-drc/student-estimator:student_estimator"; do
     ckpt=${c%%:*} name=${c##*:}
     "$WARL_BIN" export --checkpoint "$ckpt" --task "$run/task.toml" --out "$tmp/$name.onnx" \

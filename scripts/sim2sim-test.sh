@@ -16,11 +16,11 @@ export WARL_BIN
 tmp=$(mktemp -d "${TMPDIR:-/tmp}/warl-sim2sim-test.XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
 t0=$(date +%s)
-for task in results/hurdle-jump-go2/task.toml ledge-jump; do
+for task in results/hurdle-jump-go2-s4/task.toml ledge-jump; do
     bash scripts/sim2sim.sh --task "$task" --robot go2 --cross-check --json
 done
-run=results/hurdle-jump-go2
-"$WARL_BIN" export --checkpoint "$run/student/cmd-r4task-h25" --task "$run/task.toml" \
+run=results/hurdle-jump-go2-s4
+"$WARL_BIN" export --checkpoint "$run/student" --task "$run/task.toml" \
     --out "$tmp/student.onnx" > /dev/null
 bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$run/task.toml" --robot go2 \
     --episodes 20 --json | tee "$tmp/out.json"

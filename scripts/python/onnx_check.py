@@ -1,6 +1,7 @@
 """Runs a `warl export` file in onnxruntime on the inputs of `warl export --samples-out` and
 compares with warl's own outputs for them. Prints one JSON line; exits 1 when they differ by
-more than the tolerance (actions: 1e-5 relative to max(1, |a|); q_ref: 1e-5 absolute)."""
+more than the tolerance (actions: 2e-5 relative to max(1, |a|), as
+warl/tests/export.rs's ACTION_RTOL says why; q_ref: 1e-5 absolute)."""
 import json
 import sys
 
@@ -22,7 +23,7 @@ def main(model: str, samples: str) -> int:
     rel_a = float((np.abs(actions - want_a) / np.maximum(1.0, np.abs(want_a))).max())
     abs_q = float(np.abs(q_ref - want_q).max())
     meta = sess.get_modelmeta().custom_metadata_map
-    ok = rel_a <= 1e-5 and abs_q <= 1e-5
+    ok = rel_a <= 2e-5 and abs_q <= 1e-5
     print(json.dumps({
         "runtime": "onnxruntime " + ort.__version__,
         "model": model,

@@ -10,7 +10,7 @@ use std::time::Duration;
 use common::*;
 
 fn hurdle() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/hurdle-jump-go2")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/hurdle-jump-go2-s4")
 }
 
 fn eval(tmp: &TempDir, extra: &[&str]) -> Run {

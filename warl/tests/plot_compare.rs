@@ -14,7 +14,7 @@ fn compare_draws_one_panel_per_run_and_names_a_bad_directory() {
     let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
     let out = tmp.join("fig5.png");
     let dirs =
-        ["hurdle-jump-go2", "ledge-jump-go2-s4"].map(|d| results.join(d).display().to_string());
+        ["hurdle-jump-go2-s4", "ledge-jump-go2-s4"].map(|d| results.join(d).display().to_string());
     let mut a = vec!["plot", "--compare", &dirs[0], &dirs[1], "--out"];
     let o = out.display().to_string();
     a.push(&o);
