@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# An exported policy in a second ONNX runtime: `warl export` writes the committed HurdleJump
-# student, joint policy and student with a velocity estimator with 1000 random inputs and warl's own outputs for them, and
+# An exported policy in a second ONNX runtime: `warl export` writes three committed HurdleJump
+# policies (s4's student and joint policy, the drc student with a velocity estimator) with 1000
+# random inputs and warl's own outputs for them, and
 # onnxruntime (PyPI, pinned in scripts/python/requirements-onnx.txt, installed once into
 # target/onnx-venv) must give the same numbers. One JSON line per file; exit 0 when all match.
 #

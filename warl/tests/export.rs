@@ -66,14 +66,14 @@ fn floats(v: &serde_json::Value) -> Vec<f32> {
 /// layer in different orders, so they part by a few float epsilons of the largest partial sum;
 /// the samples reach 3 std on every input at once and give actions up to ~40 (a deployed
 /// policy's are within a few units). Measured on the s4 student: tract 1.16e-5, onnxruntime
-/// 8.4e-6; on r4's student (the fixture before session 19) both were under 1e-5.
+/// 8.4e-6.
 const ACTION_RTOL: f32 = 2e-5;
 /// Tolerance on q_ref, the joint targets a robot is sent, absolute (the 1e-5): the
 /// scaling by lambda_joint and the clip shrink the actions' rounding.
 const Q_REF_ATOL: f32 = 1e-5;
 
 /// Runs the file in tract on the samples' inputs; max |diff| of actions (relative to
-/// max(1, |a|): f32 rounding of a 512-wide sum) and of q_ref (absolute).
+/// max(1, |a|), see [`ACTION_RTOL`]) and of q_ref (absolute).
 fn tract_vs_warl(onnx: &Path, s: &serde_json::Value) -> (f32, f32) {
     let names: Vec<String> = s["input_names"]
         .as_array()
