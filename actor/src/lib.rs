@@ -26,7 +26,7 @@ use warl_proto::{
     keys, CollectTimes, CurriculumState, EpisodeBatch, EpisodeReport, Limits, Phase, PolicyUpdate,
     RolloutBatch, SavedWrench, WrenchSequence,
 };
-use warl_sim::{EnvConfig, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
+use warl_sim::{EnvConfig, ReplayFeedback, VecEnv, WrenchSource, WRENCH_ACTION_DIM};
 
 // The simulator's wrench action and the wire's are the same 7 numbers (eq. 5).
 const _: () = assert!(WRENCH_ACTION_DIM == warl_proto::WRENCH_DIM as usize);
@@ -96,6 +96,10 @@ pub fn wrench_source(
             Phase::Adaptation => WrenchSource::Replay {
                 scale: s.replay_scale,
                 saved: saved.clone(),
+                feedback: (s.replay_feedback > 0.0).then_some(ReplayFeedback {
+                    share: s.replay_feedback,
+                    alpha: s.feedback_alpha,
+                }),
             },
             Phase::Done => WrenchSource::None,
         },
@@ -376,6 +380,10 @@ pub fn collect(
     };
     let sample_wrench =
         matches!(env.wrench_source(), WrenchSource::Policy { .. }) && wrench_dim > 0;
+    // The frozen pi_w's share of the replay acts with its mean; it is not trained, so its
+    // actions stay out of the batch and the log-probabilities.
+    let feedback = wrench_dim > 0
+        && matches!(env.wrench_source(), WrenchSource::Replay { feedback: Some(f), .. } if f.share > 0.0);
     let ad = env.action_dim();
     let tn = steps * n;
     let mut b = RolloutBatch {
@@ -424,10 +432,15 @@ pub fn collect(
         normed.copy_from_slice(raw);
         norm.normalize(&mut normed)?;
         let act = model.act(&normed, n, rng, sample_wrench)?;
+        let frozen_wrench = if feedback {
+            Some(model.wrench_mean(&normed, n)?)
+        } else {
+            None
+        };
         forward += t_forward.elapsed();
         env.pack_actions(
             &act.joint_actions,
-            act.wrench_actions.as_deref(),
+            act.wrench_actions.as_deref().or(frozen_wrench.as_deref()),
             &mut actions,
         );
         b.joint_actions.extend_from_slice(&act.joint_actions);
@@ -548,6 +561,8 @@ mod tests {
             cap_fired: false,
             mode: "warl".into(),
             replay_scale,
+            replay_feedback: 0.0,
+            feedback_alpha: 0.8,
         };
         let saved = Arc::new(vec![[1.0f32; 6]; 2]);
         let src = |s: Option<&CurriculumState>, w: bool| wrench_source(s, &saved, w);
@@ -557,11 +572,28 @@ mod tests {
         assert!(matches!(src(Some(&jw), true), WrenchSource::Policy { alpha } if alpha == 0.64));
         let ad = state(Phase::Adaptation, 0.64, 0.8);
         match src(Some(&ad), true) {
-            WrenchSource::Replay { scale, saved: s } => {
+            WrenchSource::Replay {
+                scale,
+                saved: s,
+                feedback: None,
+            } => {
                 assert_eq!(scale, 0.8);
                 assert!(Arc::ptr_eq(&s, &saved), "replays the published W_saved");
             }
             other => panic!("adaptation replays, got {other:?}"),
+        }
+        // With replay_feedback the frozen pi_w's share and alpha come from the state.
+        let fb = CurriculumState {
+            replay_feedback: 0.25,
+            ..ad.clone()
+        };
+        match src(Some(&fb), true) {
+            WrenchSource::Replay {
+                scale,
+                feedback: Some(f),
+                ..
+            } => assert_eq!((scale, f.share, f.alpha), (0.8, 0.25, 0.8)),
+            other => panic!("adaptation replays with feedback, got {other:?}"),
         }
         let done = state(Phase::Done, 0.005, 0.0);
         assert!(matches!(src(Some(&done), true), WrenchSource::None));

@@ -104,6 +104,8 @@ fn state(iteration: u64) -> CurriculumState {
         cap_fired: false,
         mode: "warl".into(),
         replay_scale: 0.8,
+        replay_feedback: 0.0,
+        feedback_alpha: 1.0,
     }
 }
 

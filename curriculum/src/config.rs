@@ -286,6 +286,17 @@ pub struct CurriculumConfig {
     /// vertical impulse of ~1 m/s on the 15 kg Go2). Needs `replay_ramp_iterations > 0`.
     /// false: the paper's rule.
     pub final_replay_to_zero: bool,
+    /// Not in the paper: while an adaptation phase ramps, part of the replayed wrench is the
+    /// frozen pi_w's closed-loop wrench, `w = k ((1 - b) W_saved(t) + b pi_w(s))`, with
+    /// `b = (k - k_min) / (1 - k_min)` falling with the ramp's scale k from 1 (pi_w alone, the
+    /// Joint+Wrench condition just converged) to 0 at the ramp's floor k_min (the paper's
+    /// open-loop `sigma * W_saved` from there on). pi_w's part is taken at the alpha it was
+    /// trained at, W_saved's units. Why: GapLeap's W_saved carried the robot over the gap
+    /// only while pi_j repeated the saved trajectory exactly (deterministic 1.0, sampled
+    /// 0.005; 0.115 at a twentieth of the training noise), so the ramp's first gate never
+    /// opened and each adaptation ran into the cap; KLEIYN's HurdleJump the same. Needs
+    /// `replay_ramp_iterations > 0`. false: the paper's replay.
+    pub replay_feedback: bool,
 }
 
 impl Default for CurriculumConfig {
@@ -308,6 +319,7 @@ impl Default for CurriculumConfig {
             replay_ramp_hold_iterations: 0,
             replay_ramp_max_step_factor: 1,
             final_replay_to_zero: false,
+            replay_feedback: false,
         }
     }
 }
@@ -365,6 +377,12 @@ impl CurriculumConfig {
             return Err(config_err(
                 "final_replay_to_zero",
                 "needs replay_ramp_iterations > 0 (the ramp is what lowers the scale to 0)",
+            ));
+        }
+        if self.replay_feedback && self.replay_ramp_iterations == 0 {
+            return Err(config_err(
+                "replay_feedback",
+                "needs replay_ramp_iterations > 0 (the ramp is what lowers pi_w's share to 0)",
             ));
         }
         if self.max_phase_iterations == Some(0) {

@@ -59,6 +59,8 @@ pub fn state_message(run: &str, c: &SwitchingCurriculum, version: u64) -> Curric
         cap_fired: s.cap_fired,
         mode: s.mode.to_string(),
         replay_scale: c.replay_scale() as f32,
+        replay_feedback: c.replay_feedback() as f32,
+        feedback_alpha: c.feedback_alpha() as f32,
     }
 }
 

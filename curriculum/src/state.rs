@@ -384,6 +384,31 @@ impl SwitchingCurriculum {
         self.s.replay_scale.unwrap_or(self.s.config.sigma)
     }
 
+    /// Share b of the frozen pi_w's closed-loop wrench in the replay now
+    /// (`replay_feedback`, not in the paper): `(k - k_min) / (1 - k_min)` for the ramp's scale
+    /// k and floor k_min while an adaptation ramps, 0 otherwise (and always without
+    /// `replay_feedback`).
+    pub fn replay_feedback(&self) -> f64 {
+        let s = &self.s;
+        match (s.config.replay_feedback, s.phase, s.replay_scale) {
+            (true, Phase::Adaptation, Some(k)) => {
+                let floor = crate::ramp::ramp_floor(s);
+                ((k - floor) / (1.0 - floor)).clamp(0.0, 1.0)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// alpha the frozen pi_w was last trained at (the Joint+Wrench phase this adaptation
+    /// follows), the units of W_saved: the scale of pi_w's part of the replay.
+    pub fn feedback_alpha(&self) -> f64 {
+        let s = &self.s;
+        match &s.last_transition {
+            Some(t) if s.phase == Phase::Adaptation && t.to == Phase::Adaptation => t.alpha_before,
+            _ => s.alpha,
+        }
+    }
+
     /// Whether pi_w is trained now (Joint+Wrench only; frozen in adaptation, line 11).
     pub fn wrench_policy_trainable(&self) -> bool {
         self.s.phase == Phase::JointWrench

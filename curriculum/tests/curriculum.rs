@@ -929,3 +929,65 @@ fn align_iteration_takes_the_learners_count() {
     assert_eq!(cur.align_iteration(9), Some(4));
     assert_eq!((cur.iteration(), cur.phase_iterations()), (9, 4));
 }
+
+/// `replay_feedback`: pi_w's share of the replay is `(k - floor) / (1 - floor)` of the ramp's
+/// scale k, 1 when an adaptation starts and 0 at the floor (sigma; 0 in the last adaptation
+/// with `final_replay_to_zero`), 0 outside adaptation and without the flag; its alpha is the
+/// one the frozen pi_w was trained at. Without a ramp the flag is refused by name.
+#[test]
+fn replay_feedback_falls_with_the_ramp_from_pi_w_alone_to_w_saved_alone() {
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let config = |replay_feedback: bool| CurriculumConfig {
+        epsilon: 0.7,
+        replay_ramp_iterations: 2,
+        final_replay_to_zero: true,
+        replay_feedback,
+        delta: 1.0,
+        ..fast(Mode::Warl)
+    };
+    // (alpha, k, b, pi_w's alpha) at each adaptation iteration, until Done.
+    let trace = |cur: &mut SwitchingCurriculum| {
+        let mut out = Vec::new();
+        while cur.phase() != Phase::Done {
+            let adapting = cur.phase() == Phase::Adaptation;
+            if adapting {
+                let r = |x: f64| (x * 1e6).round() / 1e6;
+                out.push((
+                    r(cur.alpha()),
+                    r(cur.replay_scale()),
+                    r(cur.replay_feedback()),
+                    r(cur.feedback_alpha()),
+                ));
+            } else {
+                assert_eq!(cur.replay_feedback(), 0.0, "no feedback in Joint+Wrench");
+            }
+            iteration(cur, 10, 10, if adapting { None } else { Some(&w) });
+            assert!(out.len() < 100, "never done: {out:?}");
+        }
+        out
+    };
+    let on = trace(&mut SwitchingCurriculum::new(config(true)).unwrap());
+    let first: Vec<_> = on.iter().filter(|x| x.0 == 0.8).copied().collect();
+    assert_eq!(
+        first,
+        [
+            (0.8, 1.0, 1.0, 1.0),
+            (0.8, 0.9, 0.5, 1.0),
+            (0.8, 0.8, 0.0, 1.0)
+        ]
+    );
+    // The last adaptation ramps to 0: b = k, pi_w's alpha is the previous phase's 0.8.
+    let last: Vec<_> = on.iter().filter(|x| x.0 == 0.64).collect();
+    assert_eq!(last.len(), 11, "{last:?}");
+    assert!(last.iter().all(|x| x.2 == x.1 && x.3 == 0.8), "{last:?}");
+    let off = trace(&mut SwitchingCurriculum::new(config(false)).unwrap());
+    assert!(off.iter().all(|x| x.2 == 0.0), "{off:?}");
+
+    let err = SwitchingCurriculum::new(CurriculumConfig {
+        replay_ramp_iterations: 0,
+        final_replay_to_zero: false,
+        ..config(true)
+    })
+    .unwrap_err();
+    assert!(err.to_string().contains("replay_feedback"), "{err}");
+}

@@ -204,3 +204,44 @@ async fn service_switches_phase_and_publishes_state_and_saved_wrench() {
     assert_eq!(restored.phase(), warl_curriculum::Phase::Adaptation);
     assert!((restored.alpha() - 0.8).abs() < 1e-9);
 }
+
+/// The published state carries `replay_feedback`'s share and pi_w's alpha (the actors build
+/// the replay from it): one adaptation iteration into a 2-step ramp, k = 0.9, b = 0.5.
+#[test]
+fn state_message_carries_the_replay_feedback() {
+    use warl_curriculum::{Mode, SwitchingCurriculum};
+    let mut cur = SwitchingCurriculum::new(CurriculumConfig {
+        mode: Mode::Warl,
+        delta: 1.0,
+        min_phase_episodes: 0,
+        max_phase_iterations: None,
+        n_succ: 2,
+        replay_ramp_iterations: 2,
+        replay_feedback: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
+    let step = |cur: &mut SwitchingCurriculum, wrench: Option<&[[f32; 6]]>| {
+        for _ in 0..10 {
+            cur.record_episode(true, wrench).unwrap();
+        }
+        cur.end_iteration();
+    };
+    while cur.phase() != Phase::Adaptation {
+        step(&mut cur, Some(&w));
+    }
+    let msg = warl_curriculum::service::state_message("r", &cur, 7);
+    assert_eq!(
+        (msg.replay_scale, msg.replay_feedback, msg.feedback_alpha),
+        (1.0, 1.0, 1.0)
+    );
+    step(&mut cur, None);
+    let msg = warl_curriculum::service::state_message("r", &cur, 8);
+    let near = |x: f32, y: f32| (x - y).abs() < 1e-6;
+    assert!(
+        near(msg.replay_scale, 0.9) && near(msg.replay_feedback, 0.5) && msg.feedback_alpha == 1.0,
+        "{msg:?}"
+    );
+    assert!(CurriculumState::from_json(msg.to_json().unwrap()).is_ok());
+}

@@ -41,6 +41,9 @@ pub struct IterationMetrics {
     /// Scale of the replayed W_saved (adaptation phase only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replay_scale: Option<f32>,
+    /// The frozen pi_w's share of the replay (`replay_feedback`; adaptation with it only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_feedback: Option<f32>,
     pub wrench_active: bool,
     pub policy_loss: f32,
     pub value_loss: f32,
@@ -161,6 +164,9 @@ impl IterationMetrics {
             replay_scale: cs
                 .filter(|c| c.phase == Phase::Adaptation)
                 .map(|c| c.replay_scale),
+            replay_feedback: cs
+                .filter(|c| c.phase == Phase::Adaptation && c.replay_feedback > 0.0)
+                .map(|c| c.replay_feedback),
             wrench_active: batches[0].wrench_active,
             policy_loss: x.stats.policy_loss,
             value_loss: x.stats.value_loss,

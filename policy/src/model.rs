@@ -334,6 +334,16 @@ impl ActorCritic {
         })
     }
 
+    /// pi_w's mean action `[n, 7]` alone (the frozen wrench policy's closed-loop share of
+    /// an adaptation's replay); an error for a model without pi_w.
+    pub fn wrench_mean(&self, obs: &[f32], n: usize) -> Result<Vec<f32>> {
+        let x = self.input("obs", obs, n, self.dims.obs_dim)?;
+        match &self.pi_w {
+            Some(w) => tensor_vec(&w.forward(&x)?),
+            None => Err(shape_err("wrench_mean: pi_w", "a wrench policy", "none")),
+        }
+    }
+
     /// Deterministic actions (the means): `(joint [n, J], wrench [n, 7] if pi_w exists)`.
     pub fn act_deterministic(&self, obs: &[f32], n: usize) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
         let x = self.input("obs", obs, n, self.dims.obs_dim)?;

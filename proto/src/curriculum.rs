@@ -64,6 +64,14 @@ pub struct CurriculumState {
     /// the replay ramp from 1 down to sigma, or down to 0 in the last adaptation with
     /// `final_replay_to_zero`).
     pub replay_scale: f32,
+    /// Share b of the frozen pi_w's closed-loop wrench in the replay (not in the paper:
+    /// `replay_feedback`, `w = replay_scale ((1 - b) W_saved(t) + b pi_w(s))`); 0 is the
+    /// paper's replay. Absent in older messages (read as 0).
+    #[serde(default)]
+    pub replay_feedback: f32,
+    /// alpha of eqs. (7)-(8) for pi_w's part of the replay: the alpha pi_w was trained at.
+    #[serde(default)]
+    pub feedback_alpha: f32,
 }
 
 impl CurriculumState {
@@ -74,6 +82,8 @@ impl CurriculumState {
         in_range("zeta", self.zeta as f64, 0.0, 1.0)?;
         in_range("delta_zeta", self.delta_zeta as f64, -1.0, 1.0)?;
         in_range("replay_scale", self.replay_scale as f64, 0.0, 1.0)?;
+        in_range("replay_feedback", self.replay_feedback as f64, 0.0, 1.0)?;
+        in_range("feedback_alpha", self.feedback_alpha as f64, 0.0, 1.0)?;
         short("mode", &self.mode, 256)
     }
 

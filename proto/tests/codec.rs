@@ -572,6 +572,8 @@ fn state() -> CurriculumState {
         cap_fired: false,
         mode: "warl".into(),
         replay_scale: 0.8,
+        replay_feedback: 0.25,
+        feedback_alpha: 0.8,
     }
 }
 
@@ -601,6 +603,22 @@ fn curriculum_state_json() {
     let no_version = json.replace("\"protocol_version\":2,", "");
     assert!(CurriculumState::from_json(&no_version).is_err());
     assert!(CurriculumState::from_json(json.replace("adaptation", "bogus")).is_err());
+    let mut bad = state();
+    bad.replay_feedback = 1.25;
+    assert!(matches!(
+        bad.to_json(),
+        Err(ProtoError::Invalid {
+            field: "replay_feedback",
+            ..
+        })
+    ));
+    // A state from before replay_feedback existed reads as the paper's replay.
+    let older = json
+        .replace(",\"replay_feedback\":0.25", "")
+        .replace(",\"feedback_alpha\":0.8", "");
+    assert_ne!(older, json);
+    let back = CurriculumState::from_json(&older).unwrap();
+    assert_eq!((back.replay_feedback, back.feedback_alpha), (0.0, 0.0));
 }
 
 #[test]

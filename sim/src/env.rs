@@ -366,10 +366,24 @@ impl Env {
                 Some(a) => policy_wrench(a, s.lambda_wrench, s.f_max, s.tau_max, *alpha),
                 None => Wrench::ZERO,
             },
-            WrenchSource::Replay { scale, saved } => saved
-                .get(self.t as usize)
-                .map(|w| Wrench::from_array(*w).scaled(*scale))
-                .unwrap_or(Wrench::ZERO),
+            WrenchSource::Replay {
+                scale,
+                saved,
+                feedback,
+            } => {
+                let replay = saved
+                    .get(self.t as usize)
+                    .map(|w| Wrench::from_array(*w))
+                    .unwrap_or(Wrench::ZERO);
+                match (feedback, a_wrench) {
+                    (Some(fb), Some(a)) if fb.share > 0.0 => {
+                        let closed =
+                            policy_wrench(a, s.lambda_wrench, s.f_max, s.tau_max, fb.alpha);
+                        replay.blend(scale * (1.0 - fb.share), closed, scale * fb.share)
+                    }
+                    _ => replay.scaled(*scale),
+                }
+            }
         }
     }
 

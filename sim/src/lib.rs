@@ -26,7 +26,7 @@ pub use config::{
 };
 pub use env::{Env, EnvSpec, EpisodeReport, StepBuffers, VecEnv};
 pub use randomization::Randomization;
-pub use wrench::{Wrench, WrenchSource, WRENCH_ACTION_DIM};
+pub use wrench::{ReplayFeedback, Wrench, WrenchSource, WRENCH_ACTION_DIM};
 
 /// Errors of the simulation crate; each names the file or field and the reason.
 #[derive(Debug, thiserror::Error)]

@@ -45,6 +45,13 @@ impl Wrench {
             torque: self.torque * s,
         }
     }
+    /// `a * self + b * other`.
+    pub fn blend(self, a: f32, other: Wrench, b: f32) -> Self {
+        Self {
+            force: self.force * a + other.force * b,
+            torque: self.torque * a + other.torque * b,
+        }
+    }
     /// The same wrench in the world frame, for a torso with orientation `r`.
     pub fn to_world(self, r: Rotation) -> Self {
         Self {
@@ -91,9 +98,25 @@ pub enum WrenchSource {
     /// Joint+Wrench phase: alpha * pi_w(s), eqs. (5)-(8).
     Policy { alpha: f32 },
     /// Joint-only adaptation: scale * W_saved(t), indexed by policy step in the episode,
-    /// zero beyond the sequence's end.
+    /// zero beyond the sequence's end; with `feedback`, part of it is the frozen pi_w's.
     Replay {
         scale: f32,
         saved: std::sync::Arc<Vec<[f32; 6]>>,
+        feedback: Option<ReplayFeedback>,
     },
+}
+
+/// Not in the paper (`replay_feedback` in the curriculum config): the share `b` of the
+/// replayed wrench that comes from the frozen wrench policy, closed loop, instead of the
+/// open-loop W_saved: `w = scale ((1 - b) W_saved(t) + b pi_w(s))`, with pi_w's wrench by
+/// eqs. (5)-(8) at the `alpha` it was trained at (W_saved's units). Why: W_saved replayed
+/// open loop carries the robot only while pi_j repeats the saved trajectory (GapLeap: goal
+/// success 1.0 deterministic, 0.005 sampled); the closed-loop share corrects the deviations.
+/// See docs/deviations.md, "Replay feedback".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplayFeedback {
+    /// b in [0, 1].
+    pub share: f32,
+    /// alpha of eqs. (7)-(8) for pi_w's part.
+    pub alpha: f32,
 }

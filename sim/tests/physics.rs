@@ -239,6 +239,64 @@ fn policy_wrench_matches_eqs_5_to_8() {
     assert_eq!(e.to_array(), [250.0, 500.0, -100.0, 0.0, 0.0, 100.0]);
 }
 
+/// The replay with feedback (`ReplayFeedback`): `scale ((1 - b) W_saved(t) + b pi_w(s))`,
+/// pi_w's part by eqs. (5)-(8) at the feedback's alpha; b = 0 (or no pi_w action) is the
+/// plain replay, b = 1 the closed-loop wrench alone, and past W_saved's end only pi_w's
+/// part is left.
+#[test]
+fn replay_feedback_blends_saved_and_policy_wrench() {
+    use std::sync::Arc;
+    use warl_sim::wrench::policy_wrench;
+    use warl_sim::{ReplayFeedback, WrenchSource};
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let spec = EnvSpec::new(c.clone()).unwrap();
+    let s = &c.sim;
+    let env = Env::new(&spec, 0, 7);
+    let saved = Arc::new(vec![[100.0, -20.0, 300.0, 1.0, 2.0, -3.0]]);
+    let a = [1.0, -4.0, 0.5, 0.5, 3.0, -1.0, 0.3];
+    let closed = policy_wrench(&a, s.lambda_wrench, s.f_max, s.tau_max, 0.8).to_array();
+    let at = |share: Option<f32>, action: Option<&[f32]>| {
+        let src = WrenchSource::Replay {
+            scale: 0.9,
+            saved: saved.clone(),
+            feedback: share.map(|b| ReplayFeedback {
+                share: b,
+                alpha: 0.8,
+            }),
+        };
+        env.wrench_for(&spec, &src, action).to_array()
+    };
+    let close = |x: [f32; 6], y: [f32; 6]| {
+        x.iter()
+            .zip(y)
+            .all(|(p, q)| (p - q).abs() <= 1e-3 * (1.0 + q.abs()))
+    };
+    let plain = saved[0].map(|w| 0.9 * w);
+    assert!(close(at(None, Some(&a)), plain));
+    assert!(close(at(Some(0.0), Some(&a)), plain));
+    assert!(
+        close(at(Some(0.7), None), plain),
+        "no pi_w action: the plain replay"
+    );
+    assert!(close(at(Some(1.0), Some(&a)), closed.map(|w| 0.9 * w)));
+    let want: [f32; 6] = std::array::from_fn(|k| 0.9 * (0.75 * saved[0][k] + 0.25 * closed[k]));
+    assert!(
+        close(at(Some(0.25), Some(&a)), want),
+        "{:?} vs {want:?}",
+        at(Some(0.25), Some(&a))
+    );
+    let past_end = WrenchSource::Replay {
+        scale: 0.9,
+        saved: Arc::new(Vec::new()),
+        feedback: Some(ReplayFeedback {
+            share: 0.25,
+            alpha: 0.8,
+        }),
+    };
+    let w = env.wrench_for(&spec, &past_end, Some(&a)).to_array();
+    assert!(close(w, closed.map(|w| 0.9 * 0.25 * w)), "{w:?}");
+}
+
 /// `reset_velocity_noise_m_s`: every reset gives the whole robot one horizontal velocity
 /// within the bound on top of the settled snapshot's (a rigid motion: the momentum grows by
 /// m dv, the joint rates do not change), different per env and per episode; 0 leaves the
@@ -386,6 +444,7 @@ fn peak_base_height_is_the_stand_height_or_the_ballistic_apex() {
             env.set_wrench_source(warl_sim::WrenchSource::Replay {
                 scale: 1.0,
                 saved: std::sync::Arc::new(vec![[0.0, 0.0, f, 0.0, 0.0, 0.0]; push_steps]),
+                feedback: None,
             });
         }
         let a = vec![0.0; env.action_dim()];
@@ -442,6 +501,7 @@ fn peak_base_height_is_the_stand_height_or_the_ballistic_apex() {
     env.set_wrench_source(warl_sim::WrenchSource::Replay {
         scale: 1.0,
         saved: std::sync::Arc::new(vec![[0.0, 0.0, 2.0 * m * g, 0.0, 0.0, 0.0]; push_steps]),
+        feedback: None,
     });
     let a = vec![0.0; env.action_dim()];
     let mut peaks = Vec::new();

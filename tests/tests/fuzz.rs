@@ -276,6 +276,8 @@ fn json_telemetry_decoders_survive_mutated_messages() {
         cap_fired: false,
         mode: "warl".into(),
         replay_scale: 0.8,
+        replay_feedback: 0.25,
+        feedback_alpha: 0.8,
     };
     fuzz(
         "CurriculumState",

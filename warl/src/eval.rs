@@ -36,6 +36,12 @@ pub struct PolicyArgs {
     /// fy, fz, tx, ty, tz], ...]}`, as --save-wrench writes) instead of the run's W_saved.
     #[arg(long, requires = "replay")]
     pub replay_wrench: Option<PathBuf>,
+    /// With --replay: this share b of the replayed wrench is the frozen pi_w's, closed loop
+    /// (its mean action, at the alpha it was trained at, from the run's curriculum):
+    /// `w = replay (1 - b) W_saved(t) + replay b pi_w(s)`, the `replay_feedback` condition
+    /// of an adaptation phase (not in the paper). 0 (default): the paper's replay.
+    #[arg(long, requires = "replay")]
+    pub replay_feedback: Option<f32>,
     #[arg(long, default_value_t = 12345)]
     pub seed: u64,
     /// Sample the actions from the Gaussian policy, as in training (default: the mean
@@ -166,6 +172,9 @@ struct EvalReport {
     /// Scale of the replayed saved wrench, when --replay was given.
     #[serde(skip_serializing_if = "Option::is_none")]
     replay_scale: Option<f32>,
+    /// pi_w's closed-loop share of the replay, when --replay-feedback was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    replay_feedback: Option<f32>,
     stochastic: bool,
     /// The task's start-velocity noise in effect (m/s, 0: every episode starts at rest).
     reset_velocity_noise_m_s: f32,
@@ -416,9 +425,28 @@ impl Driver {
                     k.is_finite() && (0.0..=1.0).contains(&k),
                     "--replay: must be in [0, 1], got {k}"
                 );
+                let feedback = match a.replay_feedback {
+                    Some(b) => {
+                        anyhow::ensure!(
+                            b.is_finite() && (0.0..=1.0).contains(&b),
+                            "--replay-feedback: must be in [0, 1], got {b}"
+                        );
+                        anyhow::ensure!(
+                            has_wrench,
+                            "--replay-feedback: this checkpoint has no wrench policy"
+                        );
+                        let (_, cur) = run_curriculum(&a.checkpoint, "--replay-feedback")?;
+                        Some(warl_sim::ReplayFeedback {
+                            share: b,
+                            alpha: cur.feedback_alpha() as f32,
+                        })
+                    }
+                    None => None,
+                };
                 WrenchSource::Replay {
                     scale: k,
                     saved: std::sync::Arc::new(saved_wrench(a)?),
+                    feedback,
                 }
             }
             None if a.alpha > 0.0 => WrenchSource::Policy { alpha: a.alpha },
@@ -531,9 +559,17 @@ impl Driver {
             } => {
                 obs.copy_from_slice(env.observations());
                 norm.normalize(obs)?;
+                // A replay's closed-loop share (--replay-feedback) is the frozen pi_w's mean,
+                // as in training.
+                let replay = matches!(env.wrench_source(), WrenchSource::Replay { .. });
                 let (joint, wrench) = if *stochastic {
                     let out = model.act(obs, n, rng, *has_wrench)?;
-                    (out.joint_actions, out.wrench_actions)
+                    let w = if replay {
+                        out.wrench_mean
+                    } else {
+                        out.wrench_actions
+                    };
+                    (out.joint_actions, w)
                 } else {
                     model.act_deterministic(obs, n)?
                 };
@@ -739,6 +775,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         footholds: foothold_use(&reports),
         alpha: a_policy.alpha,
         replay_scale: a_policy.replay,
+        replay_feedback: a_policy.replay_feedback,
         stochastic: a_policy.stochastic,
         reset_velocity_noise_m_s: noise,
         solver_iterations,

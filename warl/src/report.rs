@@ -438,6 +438,9 @@ pub struct PhaseSummary {
     pub replay_scale_start: Option<f32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub replay_scale_end: Option<f32>,
+    /// pi_w's share of the replay (`replay_feedback`) at the phase's last iteration.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replay_feedback_end: Option<f32>,
     pub collect_time_s: f64,
     pub learn_time_s: f64,
 }
@@ -480,6 +483,7 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
                 zeta_end: x.zeta,
                 replay_scale_start: x.replay_scale,
                 replay_scale_end: x.replay_scale,
+                replay_feedback_end: x.replay_feedback,
                 collect_time_s: 0.0,
                 learn_time_s: 0.0,
             });
@@ -490,6 +494,7 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
         p.episodes += x.episodes;
         p.zeta_end = x.zeta;
         p.replay_scale_end = x.replay_scale;
+        p.replay_feedback_end = x.replay_feedback;
         p.collect_time_s += x.collect_time_s;
         p.learn_time_s += x.learn_time_s;
         succ.push((x.success_rate as f64, x.episodes));
