@@ -1,6 +1,7 @@
 //! `warl eval --save-wrench` / `--replay-wrench` on the committed HurdleJump run: a W_saved
 //! built from an eval's successful wrench-policy episodes (the curriculum's median and blend),
-//! replayed open loop; and the errors for a missing alpha and a file that is no wrench.
+//! replayed open loop and with the frozen pi_w's closed-loop share (`--replay-feedback`); and
+//! the errors for a missing alpha, a file that is no wrench and a share outside [0, 1].
 
 mod common;
 
@@ -67,6 +68,21 @@ fn a_saved_wrench_file_is_written_and_replayed() {
     let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
     assert_eq!(j["replay_scale"].as_f64(), Some(1.0), "{j}");
     assert_eq!(j["episodes"].as_u64(), Some(30), "{j}");
+    // With the frozen pi_w's closed-loop share (replay_feedback), recorded in the JSON.
+    let r = eval(
+        &tmp,
+        &[
+            "--replay",
+            "1.0",
+            "--replay-wrench",
+            &f,
+            "--replay-feedback",
+            "0.5",
+        ],
+    );
+    assert!(r.status.success(), "{}", r.stderr);
+    let j: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(j["replay_feedback"].as_f64(), Some(0.5), "{j}");
 
     // Errors name the flag and the reason; nothing is written without a wrench policy.
     let other = tmp.join("none.json").display().to_string();
@@ -83,6 +99,11 @@ fn a_saved_wrench_file_is_written_and_replayed() {
             "--replay-wrench",
         ),
         (vec!["--replay-wrench", f.as_str()], "--replay"),
+        (vec!["--replay-feedback", "0.5"], "--replay"),
+        (
+            vec!["--replay", "1.0", "--replay-feedback", "1.5"],
+            "--replay-feedback: must be in [0, 1]",
+        ),
     ] {
         let r = eval(&tmp, &extra);
         assert!(!r.status.success(), "{extra:?} should fail");
