@@ -18,6 +18,17 @@ fn fast(mode: Mode) -> CurriculumConfig {
     }
 }
 
+/// Two adaptations before Done (sigma 0.8, epsilon 0.7: alpha 0.8, then 0.64, the last one),
+/// each ramping in fixed base steps of (1 - 0.8) / 2 = 0.1 with no hold.
+fn two_step_ramp() -> CurriculumConfig {
+    CurriculumConfig {
+        epsilon: 0.7,
+        replay_ramp_iterations: 2,
+        delta: 1.0,
+        ..fast(Mode::Warl)
+    }
+}
+
 /// One iteration with `successes` of `episodes` successful (successes first), every
 /// episode carrying `wrench`.
 fn iteration(
@@ -817,11 +828,8 @@ fn final_replay_to_zero_ramps_the_last_adaptation_down_to_no_wrench() {
     // step (1 - 0.8) / 2 = 0.1, fixed, no hold; every gate passes.
     let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
     let config = |final_replay_to_zero: bool| CurriculumConfig {
-        epsilon: 0.7,
-        replay_ramp_iterations: 2,
         final_replay_to_zero,
-        delta: 1.0,
-        ..fast(Mode::Warl)
+        ..two_step_ramp()
     };
     // (alpha, replay scale) after each adaptation iteration, until Done.
     let trace = |cur: &mut SwitchingCurriculum| {
@@ -938,12 +946,9 @@ fn align_iteration_takes_the_learners_count() {
 fn replay_feedback_falls_with_the_ramp_from_pi_w_alone_to_w_saved_alone() {
     let w = vec![[2.0f32, 0.0, 0.0, 0.0, 0.0, 0.0]; 3];
     let config = |replay_feedback: bool| CurriculumConfig {
-        epsilon: 0.7,
-        replay_ramp_iterations: 2,
         final_replay_to_zero: true,
         replay_feedback,
-        delta: 1.0,
-        ..fast(Mode::Warl)
+        ..two_step_ramp()
     };
     // (alpha, k, b, pi_w's alpha) at each adaptation iteration, until Done.
     let trace = |cur: &mut SwitchingCurriculum| {
