@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 use warl_bus::zenoh::Session;
 use warl_bus::{Qos, ROLE_ACTOR};
 use warl_policy::{ActorCritic, NormalizerState, ObsNormalizer};
@@ -46,6 +46,13 @@ pub enum ActorError {
 }
 
 pub type Result<T> = std::result::Result<T, ActorError>;
+
+/// No policy to act on for this long: ask the learner's latched copy again. A learner whose
+/// link to the router drops for a moment (a TLS client reconnecting) loses what it published
+/// meanwhile; without asking, learner and actor would wait for each other until the learner's
+/// `republish_after` (minutes). Asking again returns a version already used when the learner
+/// is merely busy learning, and that one is ignored.
+pub const POLICY_REFETCH_AFTER: Duration = Duration::from_secs(5);
 
 /// What an actor needs besides its Zenoh session.
 #[derive(Debug, Clone)]
@@ -170,6 +177,8 @@ pub async fn run_actor(
     let mut learner_was_gone = false;
     // When the previous batch went out, and how long encoding and publishing it took.
     let (mut published_at, mut publish_prev_s) = (Instant::now(), 0.0f32);
+    // When a policy was last acted on or asked for (see POLICY_REFETCH_AFTER).
+    let mut policy_asked_at = Instant::now();
 
     while !shutdown.load(Ordering::Relaxed) {
         if cfg.max_iterations.is_some_and(|m| report.iterations >= m) {
@@ -179,6 +188,13 @@ pub async fn run_actor(
             learner_was_gone = true;
         }
         // 1. The newest policy (ignore anything not newer than what we used).
+        if policy_asked_at.elapsed() >= POLICY_REFETCH_AFTER {
+            policy_asked_at = Instant::now();
+            match policy_sub.refetch(&session, Duration::from_secs(2)).await {
+                Ok(got) => debug!(actor = %cfg.id, got, "asked for the latest policy again"),
+                Err(e) => warn!(actor = %cfg.id, error = %e, "asking for the latest policy failed"),
+            }
+        }
         let update = tokio::select! {
             s = policy_sub.recv() => match s { Some(s) => s, None => break },
             _ = tokio::time::sleep(Duration::from_millis(50)) => continue,
@@ -206,6 +222,7 @@ pub async fn run_actor(
         if !acts_on(last_version, up.version, up.attempt) {
             continue;
         }
+        policy_asked_at = Instant::now();
         let version = up.version;
         let (m, n) = match load_policy(&up, &env) {
             Ok(x) => x,

@@ -116,6 +116,7 @@ pub async fn fetch_latest(
 
 /// A subscriber whose first sample may be the value latched before it joined.
 pub struct LatestSubscriber {
+    key: String,
     sub: Subscriber<RingChannelHandler<Sample>>,
     initial: Option<Sample>,
 }
@@ -141,7 +142,7 @@ pub async fn subscribe_with_latest(
         .await
         .map_err(|e| BusError::zenoh("declare_subscriber", key.clone(), e))?;
     let initial = fetch_latest(session, &key, timeout).await?;
-    Ok(LatestSubscriber { sub, initial })
+    Ok(LatestSubscriber { key, sub, initial })
 }
 
 impl LatestSubscriber {
@@ -158,6 +159,20 @@ impl LatestSubscriber {
         let live = self.sub.try_recv().ok().flatten();
         let initial = self.initial.take();
         live.or(initial)
+    }
+
+    /// Asks the latching publisher for its current value again; the next [`Self::recv`] gets
+    /// it unless a live sample is queued. For a consumer that has waited too long: a
+    /// publication sent while its publisher's link was down (a client reconnecting to its
+    /// router) reaches no one, and the latched copy is the only one left. True if a value
+    /// came back.
+    pub async fn refetch(&mut self, session: &Session, timeout: Duration) -> Result<bool> {
+        let found = fetch_latest(session, &self.key, timeout).await?;
+        let got = found.is_some();
+        if found.is_some() {
+            self.initial = found;
+        }
+        Ok(got)
     }
 
     /// Latest payload available now, draining older queued ones.

@@ -162,6 +162,48 @@ async fn nothing_latched_yet_means_no_initial_value() {
     assert!(sub.try_recv().is_none());
 }
 
+/// A value that only the latching side still holds (its publication reached no one): a
+/// subscriber that joined before it existed gets it by asking again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refetch_gets_a_value_whose_publication_was_missed() {
+    let (_router, ep) = start_router().await;
+    let key = keys::policy("refetch").unwrap();
+    let waiting = client(&ep).await;
+    let mut sub = subscribe_with_latest(&waiting, key.clone(), 1, Duration::from_secs(2))
+        .await
+        .unwrap();
+    assert!(sub.try_recv().is_none(), "nothing latched when it joined");
+
+    // The latching side answers queries but publishes nothing (its publication was lost).
+    let holder = client(&ep).await;
+    let queryable = holder.declare_queryable(key.clone()).await.unwrap();
+    let server = tokio::spawn({
+        let key = key.clone();
+        async move {
+            while let Ok(q) = queryable.recv_async().await {
+                q.reply(key.clone(), b"v7".to_vec()).await.unwrap();
+            }
+        }
+    });
+    assert!(sub.try_recv().is_none(), "no live sample arrives");
+    let mut got = false;
+    for _ in 0..50 {
+        // The queryable's declaration takes a moment to reach the waiting session.
+        if sub.refetch(&waiting, Duration::from_secs(1)).await.unwrap() {
+            got = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(got, "the refetch found the latched value");
+    let sample = tokio::time::timeout(Duration::from_secs(5), sub.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(sample.payload().to_bytes().as_ref(), b"v7");
+    server.abort();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn liveliness_join_and_leave() {
     let (_router, ep) = start_router().await;

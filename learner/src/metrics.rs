@@ -10,6 +10,10 @@
 //!   deleted: they still say what happened), and metrics.jsonl is rewritten durably.
 //!
 //! After the repair every iteration has exactly one line, in strictly increasing order.
+//!
+//! A finished run kept in `results/` may hold its record gzipped ([`ARCHIVED_FILE`], a tenth
+//! of the size): [`read_text`] reads either, and [`open`] unpacks the archive before a resumed
+//! run appends to it.
 
 use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
@@ -247,7 +251,7 @@ pub struct MetricsLog {
 impl MetricsLog {
     /// Opens `run_dir/metrics.jsonl` ([`open`]: repaired after a crash) and a new event file.
     pub fn open(run_dir: &Path, resumed: Option<u64>) -> crate::Result<Self> {
-        let path = run_dir.join("metrics.jsonl");
+        let path = run_dir.join(METRICS_FILE);
         let file = open(run_dir, resumed).map_err(|e| io_err(&path, e))?;
         let tensorboard = match EventWriter::create(run_dir) {
             Ok(w) => Some(w),
@@ -280,6 +284,51 @@ impl MetricsLog {
     }
 }
 
+/// The run's record, one JSON line per iteration.
+pub const METRICS_FILE: &str = "metrics.jsonl";
+/// The record of a finished run, archived (`gzip -9 metrics.jsonl`).
+pub const ARCHIVED_FILE: &str = "metrics.jsonl.gz";
+
+/// Whether `run_dir` holds a record, plain or archived.
+pub fn has_record(run_dir: &Path) -> bool {
+    run_dir.join(METRICS_FILE).exists() || run_dir.join(ARCHIVED_FILE).exists()
+}
+
+/// The text of `run_dir`'s record and the file it came from: [`METRICS_FILE`], or else
+/// [`ARCHIVED_FILE`] unpacked. A missing record is `NotFound` naming the plain file.
+pub fn read_text(run_dir: &Path) -> std::io::Result<(PathBuf, String)> {
+    let plain = run_dir.join(METRICS_FILE);
+    match std::fs::read_to_string(&plain) {
+        Ok(t) => Ok((plain, t)),
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+        Err(e) => {
+            let gz = run_dir.join(ARCHIVED_FILE);
+            if !gz.exists() {
+                return Err(e);
+            }
+            let mut text = String::new();
+            flate2::read::GzDecoder::new(File::open(&gz)?)
+                .read_to_string(&mut text)
+                .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", gz.display())))?;
+            Ok((gz, text))
+        }
+    }
+}
+
+/// A resumed run appends to the plain record: an archive without one is unpacked into it
+/// (durably) and then removed.
+fn unarchive(run_dir: &Path) -> std::io::Result<()> {
+    let (plain, gz) = (run_dir.join(METRICS_FILE), run_dir.join(ARCHIVED_FILE));
+    if plain.exists() || !gz.exists() {
+        return Ok(());
+    }
+    let (_, text) = read_text(run_dir)?;
+    warl_durable::write(&plain, text.as_bytes())?;
+    std::fs::remove_file(&gz)?;
+    warn!(from = %gz.display(), to = %plain.display(), "archived record unpacked to append to it");
+    Ok(())
+}
+
 /// Where [`open`] moves the lines of iterations the resumed checkpoint does not contain.
 pub const SUPERSEDED_FILE: &str = "metrics.superseded.jsonl";
 
@@ -294,7 +343,8 @@ fn line_iteration(line: &str) -> Option<u64> {
 /// Opens `run_dir/metrics.jsonl` for appending, after the repairs above. `resumed` is the
 /// checkpoint's iteration count (lines `0..resumed` stay), or None for a fresh run.
 pub fn open(run_dir: &Path, resumed: Option<u64>) -> std::io::Result<File> {
-    let path = run_dir.join("metrics.jsonl");
+    unarchive(run_dir)?;
+    let path = run_dir.join(METRICS_FILE);
     if let Some(done) = resumed {
         drop_after(run_dir, &path, done)?;
     }
@@ -410,6 +460,38 @@ mod tests {
         assert_eq!(
             std::fs::read_to_string(empty.path().join("metrics.jsonl")).unwrap(),
             ""
+        );
+    }
+
+    #[test]
+    fn an_archived_record_reads_and_is_unpacked_for_a_resumed_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let gz = dir.path().join(ARCHIVED_FILE);
+        let mut enc =
+            flate2::write::GzEncoder::new(File::create(&gz).unwrap(), flate2::Compression::best());
+        enc.write_all(lines(&[0, 1, 2, 3]).as_bytes()).unwrap();
+        enc.finish().unwrap();
+        assert!(has_record(dir.path()));
+        let (from, text) = read_text(dir.path()).unwrap();
+        assert_eq!((from, iterations(&text)), (gz.clone(), vec![0, 1, 2, 3]));
+
+        // Resumed from the checkpoint after 3 iterations: unpacked, then repaired as usual.
+        let mut f = open(dir.path(), Some(3)).unwrap();
+        f.write_all(lines(&[3]).as_bytes()).unwrap();
+        assert!(!gz.exists(), "the archive is replaced by the plain record");
+        let (from, text) = read_text(dir.path()).unwrap();
+        assert_eq!(from, dir.path().join(METRICS_FILE));
+        assert_eq!(iterations(&text), [0, 1, 2, 3]);
+
+        // A broken archive is an error naming it, not an empty record.
+        let bad = tempfile::tempdir().unwrap();
+        std::fs::write(bad.path().join(ARCHIVED_FILE), b"not gzip").unwrap();
+        let e = read_text(bad.path()).unwrap_err().to_string();
+        assert!(e.contains(ARCHIVED_FILE), "{e}");
+        let none = tempfile::tempdir().unwrap();
+        assert_eq!(
+            read_text(none.path()).unwrap_err().kind(),
+            std::io::ErrorKind::NotFound
         );
     }
 }

@@ -33,8 +33,8 @@ pub struct PlotArgs {
 }
 
 pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
-    let p = dir.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let (p, text) = warl_learner::metrics::read_text(dir)
+        .with_context(|| format!("reading {}", dir.join("metrics.jsonl").display()))?;
     let mut out = Vec::new();
     for (i, line) in text
         .lines()
@@ -132,7 +132,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         return plot_compare(&a.compare, a.out.as_deref());
     }
     let run = a.run.clone().context("RUN: a run directory or name")?;
-    let dir = if run.join("metrics.jsonl").exists() {
+    let dir = if warl_learner::metrics::has_record(&run) {
         run.clone()
     } else {
         a.runs_dir.join(&run)
