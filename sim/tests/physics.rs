@@ -600,3 +600,134 @@ fn outlines_are_the_collision_shapes_in_the_view_plane() {
         assert!(low.abs() < 0.01, "foot bottom at {low}");
     }
 }
+
+/// IslandTraverse's layout admits a Go2 stance on its two footholds (issue 16: the paper gives
+/// "two 0.2 m square footholds" and no positions; ours sit on y = 0, x one third and two thirds
+/// into the gap, 0.467 m apart). At q_def the feet miss the islands (the foot track is wider
+/// than the 0.2 m square), so the check searches a stance: hips turned in by `a`, front thighs
+/// forward and rear thighs back by `b`, rear feet on the first island and front feet on the
+/// second. The best stance must put every foot centre at least 2 cm inside its square, and the
+/// robot placed there must stand on the islands under PD for 2 s: all four feet on footholds,
+/// no link touching the terrain, the base within 5 cm of where it started.
+#[test]
+fn go2_can_stand_on_the_two_footholds() {
+    use warl_sim::config::TerrainConfig;
+    use warl_sim::physics::{Actuation, RobotWorld};
+    use warl_sim::terrain::Terrain;
+    let c = EnvConfig::load("go2", "island-traverse").unwrap();
+    let TerrainConfig::Islands {
+        foothold_size,
+        footholds,
+        ..
+    } = c.task.terrain.clone()
+    else {
+        panic!("island-traverse has an islands terrain");
+    };
+    assert_eq!(footholds.len(), 2);
+    let flat = Terrain::new(&TerrainConfig::Flat { half_extent: 5.0 }).unwrap();
+    let half = foothold_size / 2.0;
+    // Feet in action order FL, FR, RL, RR; the base at the origin.
+    let feet_at = |q: &[f32]| -> Vec<[f32; 2]> {
+        let rw = RobotWorld::build(&c.robot, &c.sim, &flat, q).unwrap();
+        (rw.handles.foot_colliders.iter())
+            .map(|h| {
+                // From the parent body: a collider's own pose syncs only at the next step.
+                let col = &rw.world.colliders[*h];
+                let local = col.position_wrt_parent().unwrap().translation;
+                let p = rw.world.bodies[col.parent().unwrap()]
+                    .position()
+                    .transform_point(local);
+                [p.x, p.y]
+            })
+            .collect()
+    };
+    // Smallest distance of a foot centre inside its square (negative: outside), with the
+    // base shifted by `shift` in x so that the rear and front pairs centre on the islands.
+    let margin = |feet: &[[f32; 2]]| -> (f32, f32) {
+        let rear = (feet[2][0] + feet[3][0]) / 2.0;
+        let front = (feet[0][0] + feet[1][0]) / 2.0;
+        let shift = (footholds[0] + footholds[1]) / 2.0 - (rear + front) / 2.0;
+        let m = (feet.iter().enumerate())
+            .map(|(i, f)| {
+                let island = if i < 2 { footholds[1] } else { footholds[0] };
+                (half - (f[0] + shift - island).abs()).min(half - f[1].abs())
+            })
+            .fold(f32::MAX, f32::min);
+        (m, shift)
+    };
+    let pose = |a: f32, b: f32| -> Vec<f32> {
+        let mut q = c.robot.q_def.clone();
+        for leg in 0..4 {
+            let left = leg % 2 == 0;
+            let front = leg < 2;
+            q[3 * leg] += if left { -a } else { a };
+            q[3 * leg + 1] += if front { -b } else { b };
+        }
+        q
+    };
+    let (m_def, _) = margin(&feet_at(&c.robot.q_def));
+    // The widest track that fits (hips turned in least) is the steadiest under PD alone.
+    let mut best = (f32::MIN, 0.0, 0.0, 0.0);
+    'turn: for ai in 0..=10 {
+        for bi in -6..=6 {
+            let (a, b) = (0.05 * ai as f32, 0.05 * bi as f32);
+            let (m, shift) = margin(&feet_at(&pose(a, b)));
+            if m > best.0 {
+                best = (m, a, b, shift);
+            }
+        }
+        if best.0 >= 0.02 {
+            break 'turn;
+        }
+    }
+    let (m, a, b, shift) = best;
+    eprintln!(
+        "q_def: feet {m_def:.3} m inside the islands; best stance a = {a} rad, b = {b} rad: {m:.3} m"
+    );
+    assert!(
+        m_def < 0.0,
+        "at q_def the feet already stand on the islands ({m_def} m)"
+    );
+    assert!(
+        m >= 0.02,
+        "no stance puts every foot 2 cm inside a foothold: best {m} m"
+    );
+
+    // The robot placed over the islands at that stance stands there under PD.
+    let islands = Terrain::new(&c.task.terrain).unwrap();
+    let q_ref = pose(a, b);
+    let mut rw = RobotWorld::build(&c.robot, &c.sim, &islands, &q_ref).unwrap();
+    for h in rw.handles.bodies.clone() {
+        let rb = &mut rw.world.bodies[h];
+        let mut p = rb.translation();
+        p.x += shift;
+        rb.set_translation(p, true);
+    }
+    let act = Actuation::from_robot(&c.robot);
+    let n = q_ref.len();
+    let (mut q, mut qd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let z0 = rw.torso().translation().z;
+    for _ in 0..(2.0 / c.sim.dt) as usize {
+        rw.joint_state(&mut q, &mut qd);
+        for j in 0..n {
+            tau[j] = act.torque(j, q_ref[j], q[j], qd[j]);
+        }
+        rw.apply(&tau, Wrench::ZERO);
+        rw.step();
+    }
+    let z = rw.torso().translation().z;
+    eprintln!(
+        "on the islands: base {z0:.3} -> {z:.3} m, feet on footholds {}",
+        rw.feet_on_footholds()
+    );
+    assert_eq!(
+        rw.feet_on_footholds(),
+        4,
+        "every foot on a foothold after 2 s"
+    );
+    assert_eq!(rw.link_contacts(), 0, "no link touches the terrain");
+    assert!(
+        (z - z0).abs() < 0.05,
+        "the base sank or rose: {z0} -> {z} m"
+    );
+}
