@@ -51,16 +51,11 @@ impl EnvSpec {
         let mut rw = RobotWorld::build(&cfg.robot, &cfg.sim, &terrain, &q_def)?;
         let act = Actuation::from_robot(&cfg.robot);
         let n = q_def.len();
-        let (mut q, mut qd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-        let settle = (cfg.sim.settle_s / cfg.sim.dt).round() as usize;
-        for _ in 0..settle {
-            rw.joint_state(&mut q, &mut qd);
-            for j in 0..n {
-                tau[j] = act.torque(j, q_def[j], q[j], qd[j]);
-            }
-            rw.apply(&tau, Wrench::ZERO);
-            rw.step();
-        }
+        rw.hold_pd(
+            &act,
+            &q_def,
+            (cfg.sim.settle_s / cfg.sim.dt).round() as usize,
+        );
         if !rw.is_sane(cfg.sim.max_body_speed) {
             return Err(SimError::Robot(format!(
                 "robot `{}` does not settle at q_def (state blew up)",

@@ -520,6 +520,21 @@ impl RobotWorld {
         );
     }
 
+    /// Holds the joints at `q_ref` under `act`'s PD law for `steps` physics steps, with no
+    /// wrench (the settle before an episode; standing checks).
+    pub fn hold_pd(&mut self, act: &Actuation, q_ref: &[f32], steps: usize) {
+        let n = q_ref.len();
+        let (mut q, mut qd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for _ in 0..steps {
+            self.joint_state(&mut q, &mut qd);
+            for j in 0..n {
+                tau[j] = act.torque(j, q_ref[j], q[j], qd[j]);
+            }
+            self.apply(&tau, Wrench::ZERO);
+            self.step();
+        }
+    }
+
     pub fn step(&mut self) {
         self.world.step();
         self.quarantined |= !self.world.quarantine().is_empty();

@@ -703,18 +703,12 @@ fn go2_can_stand_on_the_two_footholds() {
         p.x += shift;
         rb.set_translation(p, true);
     }
-    let act = Actuation::from_robot(&c.robot);
-    let n = q_ref.len();
-    let (mut q, mut qd, mut tau) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     let z0 = rw.torso().translation().z;
-    for _ in 0..(2.0 / c.sim.dt) as usize {
-        rw.joint_state(&mut q, &mut qd);
-        for j in 0..n {
-            tau[j] = act.torque(j, q_ref[j], q[j], qd[j]);
-        }
-        rw.apply(&tau, Wrench::ZERO);
-        rw.step();
-    }
+    rw.hold_pd(
+        &Actuation::from_robot(&c.robot),
+        &q_ref,
+        (2.0 / c.sim.dt) as usize,
+    );
     let z = rw.torso().translation().z;
     eprintln!(
         "on the islands: base {z0:.3} -> {z:.3} m, feet on footholds {}",
