@@ -19,6 +19,10 @@ t0=$(date +%s)
 for task in results/hurdle-jump-go2-s4/task.toml ledge-jump; do
     bash scripts/sim2sim.sh --task "$task" --robot go2 --cross-check --json
 done
+# MuJoCo at 1 ms (5 steps per warl step under the same PD torque): the crouch-and-jump agrees
+# closer (max |dz| 0.015 m against 0.038 m at 5 ms; results/sim2sim/README.md, session 24).
+bash scripts/sim2sim.sh --task results/hurdle-jump-go2-s4/task.toml --robot go2 --cross-check \
+    --substeps 5 --json
 run=results/hurdle-jump-go2-s4
 "$WARL_BIN" export --checkpoint "$run/student" --task "$run/task.toml" \
     --out "$tmp/student.onnx" > /dev/null

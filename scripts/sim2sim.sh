@@ -8,6 +8,7 @@
 #   scripts/sim2sim.sh --policy P.onnx --scene S.json --episodes N [--seed S] [--json]
 #                      [--video out.mp4] [--filmstrip out.png] [--envs-note]
 #                      [--trace first-episode.jsonl] [--noslip-iterations N] [--contact-timeconst S]
+#                      [--substeps K]
 #   scripts/sim2sim.sh --policy P.onnx --task hurdle-jump --robot go2 --episodes N
 #   (P.onnx: a student, or a run's joint policy pi_j: a teacher, on goal tasks, fed the
 #   privileged o_priv MuJoCo's state gives: a diagnosis, not a deployable policy)

@@ -70,6 +70,9 @@ def envs_note(world):
         "priority, rapier by average)",
         "actuation: the same PD law, torque and speed limits as joint torques every physics "
         "step; MuJoCo's joint limits are soft constraints, rapier's are hard",
+        f"integration: MuJoCo steps {float(world.scene['sim']['dt']) / world.substeps * 1e3:g} ms "
+        f"({world.substeps} per warl physics step of {float(world.scene['sim']['dt']) * 1e3:g} ms, "
+        "under the PD torque computed at its start); rapier steps dt",
         "start: both settle settle_s under PD at q_def from the same placement; the settled "
         "base height and joint sag differ (start_height_m)",
     ]
@@ -191,13 +194,16 @@ class Terrain:
 class World:
     """The compiled scene, its index maps, the PD law and the settled episode-start snapshot."""
 
-    def __init__(self, scene, friction_rule="max", contact_timeconst=None, noslip_iterations=0):
+    def __init__(self, scene, friction_rule="max", contact_timeconst=None, noslip_iterations=0,
+                 substeps=1):
         self.scene = scene
+        self.substeps = substeps
         r, sim = scene["robot"], scene["sim"]
         self.terrain = Terrain(scene["terrain_boxes"])
         self.friction_rule = friction_rule
         self.model, self.contact_friction = self._compile(scene, friction_rule,
-                                                          contact_timeconst, noslip_iterations)
+                                                          contact_timeconst, noslip_iterations,
+                                                          substeps)
         m = self.model
         self.n = len(r["joints"])
         self.q_def = np.asarray(r["q_def"], float)
@@ -249,7 +255,7 @@ class World:
         self.start_q = d.qpos[self.qadr] - self.qref0
 
     @staticmethod
-    def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0):
+    def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0, substeps=1):
         """MJCF + terrain boxes + a light. The robot's geoms collide with the terrain only.
         Returns the model and the robot-terrain friction coefficients in effect (MuJoCo's and
         rapier's, one per distinct robot geom friction)."""
@@ -258,7 +264,10 @@ class World:
             spec = mujoco.MjSpec.from_string(r["mjcf_text"])
         except Exception as e:  # noqa: BLE001 (mujoco raises ValueError with the XML error)
             raise UserError(f"robot `{r['name']}`: MuJoCo cannot load the MJCF ({e})") from None
-        spec.option.timestep = float(sim["dt"])
+        # With substeps > 1 MuJoCo integrates each warl step of dt in `substeps` steps under
+        # the same torque (the PD law still runs at dt): finer contact integration only, which
+        # also admits stiffer contacts (MuJoCo clamps solref's time constant to >= 2 timesteps).
+        spec.option.timestep = float(sim["dt"]) / substeps
         if noslip_iterations:
             # MuJoCo's soft contacts let a loaded foot creep sideways; rapier's friction holds
             # it (results/sim2sim/README.md, "The settled stance").
@@ -370,7 +379,7 @@ class World:
         tau = np.clip(self.kp * (q_ref - q) - self.kd * qd, -self.tau_lim, self.tau_lim)
         tau[(np.abs(qd) >= self.vel_lim) & (tau * qd > 0)] = 0.0
         d.qfrc_applied[self.dadr] = tau
-        mujoco.mj_step(self.model, d)
+        mujoco.mj_step(self.model, d, nstep=self.substeps)
 
     def simulate(self, d, q_ref):
         """Env::simulate: `decimation` physics steps toward one fixed q_ref."""
@@ -687,6 +696,7 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "friction_rule": args.friction,
         "contact_timeconst_s": args.contact_timeconst,
         "noslip_iterations": args.noslip_iterations,
+        "substeps": args.substeps,
         "contact_friction": world.contact_friction,
         "policy": policy.name,
         "policy_task": policy.task,
@@ -826,6 +836,9 @@ def parse_args(argv):
     p.add_argument("--noslip-iterations", type=int, default=0,
                    help="MuJoCo noslip solver iterations (default 0, MuJoCo's): no tangential "
                         "creep of loaded contacts, as rapier's friction")
+    p.add_argument("--substeps", type=int, default=1,
+                   help="MuJoCo steps per warl physics step dt, under the torque the PD law "
+                        "computed at its start (default 1: MuJoCo's timestep is dt)")
     p.add_argument("--trace", help="write the first episode step by step to this .jsonl "
                                    "(base position, raw o_prop, q_ref: as `warl eval --trace`)")
     p.add_argument("--batch", type=int, default=50,
@@ -837,6 +850,8 @@ def parse_args(argv):
         p.error("--episodes and --batch must be at least 1")
     if a.contact_timeconst is not None and not a.contact_timeconst > 0:
         p.error("--contact-timeconst must be > 0")
+    if a.substeps < 1:
+        p.error("--substeps must be >= 1")
     if a.noslip_iterations < 0:
         p.error("--noslip-iterations must be >= 0")
     return a
@@ -847,10 +862,12 @@ def main(argv):
     args = parse_args(argv)
     scene = load_scene(args.scene)
     if args.cross_check:
-        world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations)
+        world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
+                      args.substeps)
         out = cross_check(world, scene)
         out["friction_rule"] = args.friction
         out["noslip_iterations"] = args.noslip_iterations
+        out["substeps"] = args.substeps
         out["contact_friction"] = world.contact_friction
         out["wall_s"] = round(time.perf_counter() - t0, 3)
         if args.envs_note:
@@ -874,7 +891,8 @@ def main(argv):
     if policy.task and policy.task != scene["task"]["name"]:
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
-    world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations)
+    world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
+                      args.substeps)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)
