@@ -832,7 +832,7 @@ def parse_args(argv):
                    help="terrain friction: MuJoCo's max rule (default) or rapier's average")
     p.add_argument("--contact-timeconst", type=float, default=None,
                    help="MuJoCo contact solref time constant, s (default MuJoCo's 0.02; "
-                        "smaller is stiffer, at least 2 x dt)")
+                        "smaller is stiffer, at least 2 x dt / substeps)")
     p.add_argument("--noslip-iterations", type=int, default=0,
                    help="MuJoCo noslip solver iterations (default 0, MuJoCo's): no tangential "
                         "creep of loaded contacts, as rapier's friction")
@@ -892,7 +892,7 @@ def main(argv):
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
     world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                      args.substeps)
+                  args.substeps)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)
