@@ -682,4 +682,49 @@ mod tests {
         let e = with(&dims, &wide).unwrap_err().to_string();
         assert!(e.contains("more than usize::MAX"), "{e}");
     }
+
+    /// A deterministic eval must not depend on how many robots share the batch: row i of a
+    /// batched forward is the same to the bit whatever the row count, on and off the
+    /// single-threaded path, for pi_j, pi_w and the critic (outputs 12, 7 and 1 wide: gemm's
+    /// small-product kernel, `sgemm::SMALL_PRODUCT`, would otherwise take batches of up to
+    /// 21, 36 and 256 rows).
+    #[test]
+    fn deterministic_actions_do_not_depend_on_the_batch_size() {
+        let cfg = PolicyConfig {
+            actor_hidden: vec![512, 256, 128],
+            critic_hidden: vec![64],
+            init_noise_std: 1.0,
+            max_noise_std: None,
+        };
+        let (obs_dim, joints) = (51, 12);
+        let m = ActorCritic::new(obs_dim, joints, 7, obs_dim, &cfg, 3).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let rows = 300;
+        let obs: Vec<f32> = (0..rows * obs_dim)
+            .map(|_| rng.random_range(-2.0..2.0))
+            .collect();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for single in [false, true] {
+            let run = |n: usize| {
+                let f = || {
+                    let x = &obs[..n * obs_dim];
+                    let (j, w) = m.act_deterministic(x, n).unwrap();
+                    (j, w.unwrap(), m.values(x, n).unwrap())
+                };
+                if single {
+                    crate::sgemm::single_threaded(f)
+                } else {
+                    f()
+                }
+            };
+            let (full_j, full_w, full_v) = run(rows);
+            for n in [1, 2, 4, 8, 13, 21, 22, 36, 37, 50, 64, 128, 256, 257] {
+                let (j, w, v) = run(n);
+                let what = format!("{n} rows (single-threaded: {single})");
+                assert_eq!(bits(&j), bits(&full_j[..n * joints]), "pi_j, {what}");
+                assert_eq!(bits(&w), bits(&full_w[..n * 7]), "pi_w, {what}");
+                assert_eq!(bits(&v), bits(&full_v[..n]), "critic, {what}");
+            }
+        }
+    }
 }

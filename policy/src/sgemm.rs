@@ -40,7 +40,29 @@ pub fn single_threaded<R>(f: impl FnOnce() -> R) -> R {
 
 /// `a @ b` for 2-D f32 CPU tensors of any strides: on this thread alone inside
 /// [`single_threaded`], else candle's matmul.
+///
+/// Batch-invariant: row i of the product is the same to the bit whatever the number of rows
+/// (see [`SMALL_PRODUCT`]), so a deterministic eval does not depend on how many robots share
+/// its batch.
 pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    let (m, n) = (a.dim(0)?, b.dim(1)?);
+    if m > 0 && n > 0 && (m == 1 || m * n <= SMALL_PRODUCT) {
+        // Zero rows up to just past gemm's small-product and one-row paths, then cut back.
+        let rows = (SMALL_PRODUCT / n + 1).max(2);
+        let padded = a.pad_with_zeros(0, 0, rows - m)?;
+        return Ok(product(&padded, b)?.narrow(0, 0, m)?);
+    }
+    product(a, b)
+}
+
+/// gemm 0.19 computes a product with at most this many outputs (m x n) by another kernel,
+/// one that sums each dot product in a different order (gemm-common's `gemm_basic_generic`,
+/// `m * n <= 16 * 16`), and a one-row product by its gemv. Measured: pi_j's 12-wide output
+/// layer gave other bits for batches of 1-21 rows than for 22 or more. [`matmul`] pads such
+/// products past both.
+pub const SMALL_PRODUCT: usize = 16 * 16;
+
+fn product(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     if SINGLE.with(|s| s.get()) {
         matmul_gemm_serial(a, b)
     } else {

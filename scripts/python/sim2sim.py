@@ -686,6 +686,12 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
             "goal_failure": stats(r["peak_z"] for r in results
                                   if not r["stay"] and not r["success"]),
         },
+        "final_position_error_m": {
+            "goal_success": stats(r["final_position_error_m"] for r in results
+                                  if not r["stay"] and r["success"]),
+            "goal_failure": stats(r["final_position_error_m"] for r in results
+                                  if not r["stay"] and not r["success"]),
+        },
         "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
         "seed": args.seed,
         "wall_s": round(wall_s, 3),

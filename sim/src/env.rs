@@ -156,6 +156,10 @@ pub struct EpisodeReport {
     /// Highest torso (base) height above the world floor at a policy step, m: the physics
     /// behind a HurdleJump success (the hurdle is 0.5 m; the Go2 stands at ~0.3 m).
     pub peak_base_height_m: f32,
+    /// Distance of the base from the episode's target position p* at its last step, m (what
+    /// a goal task's success judges against `success_position_m`); None when the state went
+    /// non-finite. `scripts/python/sim2sim.py` reports the same for MuJoCo.
+    pub final_position_error_m: Option<f32>,
     /// IslandTraverse: policy steps that ended with a foot on a foothold, and how many
     /// separate times a foot came down on one (None on other terrains).
     pub foothold_steps: Option<u32>,
@@ -470,7 +474,7 @@ impl Env {
         let sane = self.rw.is_sane(spec.cfg.sim.max_body_speed);
         if !sane {
             terms.iter_mut().for_each(|x| *x = 0.0);
-            let report = self.finish(spec, false, true, true);
+            let report = self.finish(spec, false, true, true, None);
             self.reset(spec);
             self.observe(spec, obs);
             return EnvStep {
@@ -518,7 +522,7 @@ impl Env {
         if out.truncated {
             task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
         }
-        out.report = self.finish(spec, ok, fell, false);
+        out.report = self.finish(spec, ok, fell, false, Some((s.p - self.target.p).length()));
         self.reset(spec);
         self.observe(spec, obs);
         out
@@ -530,6 +534,7 @@ impl Env {
         success: bool,
         terminated: bool,
         non_finite: bool,
+        final_position_error_m: Option<f32>,
     ) -> Option<EpisodeReport> {
         if std::mem::take(&mut self.warmup) {
             self.wrench_log.clear();
@@ -545,6 +550,7 @@ impl Env {
             non_finite,
             ret: self.ret,
             peak_base_height_m: self.peak_z,
+            final_position_error_m,
             foothold_steps: has_footholds.then_some(self.foothold_steps),
             foothold_touchdowns: has_footholds.then_some(self.foothold_touchdowns),
             rotation_rad: spec.cfg.task.kind.is_dynamic().then_some(self.theta),

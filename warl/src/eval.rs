@@ -161,6 +161,12 @@ struct EvalReport {
     /// episodes and the failed ones: a success that never rose above the obstacle would be
     /// a physics bug, not a jump.
     peak_base_height_m: SplitStats,
+    /// Distance from p* at each episode's end (m), over the goal episodes' successes and
+    /// failures: a goal failure that jumped but landed off the mark reads here.
+    final_position_error_m: SplitStats,
+    /// The mean of that distance over every episode, stay ones included: the same number as
+    /// `scripts/sim2sim.sh` prints for MuJoCo, for the side-by-side.
+    mean_final_position_error_m: Option<f64>,
     /// Dynamic tasks (Backflip, BarrelRoll): the rotation about the task axis at the end of
     /// each goal episode (deg), over the successes and the failures (Table III judges it).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -771,6 +777,22 @@ pub fn run(a: EvalArgs) -> Result<()> {
                     .map(|r| r.peak_base_height_m),
             ),
         },
+        final_position_error_m: SplitStats {
+            goal_success: stats(
+                reports
+                    .iter()
+                    .filter(|r| !r.stay_in_place && r.success)
+                    .filter_map(|r| r.final_position_error_m),
+            ),
+            goal_failure: stats(
+                reports
+                    .iter()
+                    .filter(|r| !r.stay_in_place && !r.success)
+                    .filter_map(|r| r.final_position_error_m),
+            ),
+        },
+        mean_final_position_error_m: stats(reports.iter().filter_map(|r| r.final_position_error_m))
+            .map(|s| s.mean),
         rotation_deg: rotation_deg(&reports),
         footholds: foothold_use(&reports),
         alpha: a_policy.alpha,

@@ -1,5 +1,6 @@
 //! What `warl eval` adds per task (issue 16): Backflip's achieved rotation (`rotation_deg`) and
-//! IslandTraverse's foothold use (`footholds`), on short real training runs of each task.
+//! IslandTraverse's foothold use (`footholds`), and every goal task's distance from p* at the
+//! end (`final_position_error_m`), on short real training runs of each task.
 
 mod common;
 
@@ -54,4 +55,11 @@ fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
     assert!((0.0..=1.0).contains(&share), "{f}");
     assert!(f["touchdowns_per_episode"].as_f64().unwrap() >= 0.0, "{f}");
     assert!(j.get("rotation_deg").is_none(), "{j}");
+
+    // The goal is 2.4 m ahead and an untrained policy gets nowhere near it: measured from p*
+    // (not from the start), every goal failure ends well outside the 0.2 m tolerance.
+    let err = &j["final_position_error_m"]["goal_failure"];
+    assert!(err["min"].as_f64().unwrap() > 0.5, "{j}");
+    let mean = j["mean_final_position_error_m"].as_f64().unwrap();
+    assert!(mean.is_finite() && mean > 0.0, "{j}");
 }
