@@ -663,6 +663,11 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         sel = list(sel)
         return (sum(r["success"] for r in sel) / len(sel) if sel else 0.0), len(sel)
 
+    def goal_split(key):
+        # As `warl eval`: over the goal episodes, successes and failures apart.
+        return {name: stats(r[key] for r in results if not r["stay"] and r["success"] == ok)
+                for name, ok in (("goal_success", True), ("goal_failure", False))}
+
     n = len(results)
     all_rate, _ = rate(results)
     goal_rate, ng = rate(r for r in results if not r["stay"])
@@ -680,18 +685,8 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "goal_episodes": ng,
         "stay_episodes": ns,
         "terminated_rate": sum(r["terminated"] for r in results) / n,
-        "peak_base_height_m": {
-            "goal_success": stats(r["peak_z"] for r in results
-                                  if not r["stay"] and r["success"]),
-            "goal_failure": stats(r["peak_z"] for r in results
-                                  if not r["stay"] and not r["success"]),
-        },
-        "final_position_error_m": {
-            "goal_success": stats(r["final_position_error_m"] for r in results
-                                  if not r["stay"] and r["success"]),
-            "goal_failure": stats(r["final_position_error_m"] for r in results
-                                  if not r["stay"] and not r["success"]),
-        },
+        "peak_base_height_m": goal_split("peak_z"),
+        "final_position_error_m": goal_split("final_position_error_m"),
         "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
         "seed": args.seed,
         "wall_s": round(wall_s, 3),

@@ -226,21 +226,34 @@ struct Stats {
 
 /// The goal episodes' final rotation (deg), successes and failures; None for goal tasks.
 fn rotation_deg(reports: &[EpisodeReport]) -> Option<SplitStats> {
-    let goal: Vec<&EpisodeReport> = reports.iter().filter(|r| !r.stay_in_place).collect();
-    if goal.iter().all(|r| r.rotation_rad.is_none()) {
+    if reports
+        .iter()
+        .filter(|r| !r.stay_in_place)
+        .all(|r| r.rotation_rad.is_none())
+    {
         return None;
     }
+    Some(goal_split(reports, |r| r.rotation_rad.map(f32::to_degrees)))
+}
+
+/// A per-episode value over the goal episodes, split into successes and failures (None
+/// values skipped).
+fn goal_split(
+    reports: &[EpisodeReport],
+    value: impl Fn(&EpisodeReport) -> Option<f32>,
+) -> SplitStats {
     let of = |ok: bool| {
         stats(
-            goal.iter()
-                .filter(|r| r.success == ok)
-                .filter_map(|r| r.rotation_rad.map(f32::to_degrees)),
+            reports
+                .iter()
+                .filter(|r| !r.stay_in_place && r.success == ok)
+                .filter_map(&value),
         )
     };
-    Some(SplitStats {
+    SplitStats {
         goal_success: of(true),
         goal_failure: of(false),
-    })
+    }
 }
 
 /// How the goal episodes used the footholds; None on terrains without them.
@@ -763,34 +776,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
         mean_return: reports.iter().map(|r| r.ret as f64).sum::<f64>() / k,
         mean_length: reports.iter().map(|r| r.length as f64).sum::<f64>() / k,
         terminated_rate: reports.iter().filter(|r| r.terminated).count() as f64 / k,
-        peak_base_height_m: SplitStats {
-            goal_success: stats(
-                reports
-                    .iter()
-                    .filter(|r| !r.stay_in_place && r.success)
-                    .map(|r| r.peak_base_height_m),
-            ),
-            goal_failure: stats(
-                reports
-                    .iter()
-                    .filter(|r| !r.stay_in_place && !r.success)
-                    .map(|r| r.peak_base_height_m),
-            ),
-        },
-        final_position_error_m: SplitStats {
-            goal_success: stats(
-                reports
-                    .iter()
-                    .filter(|r| !r.stay_in_place && r.success)
-                    .filter_map(|r| r.final_position_error_m),
-            ),
-            goal_failure: stats(
-                reports
-                    .iter()
-                    .filter(|r| !r.stay_in_place && !r.success)
-                    .filter_map(|r| r.final_position_error_m),
-            ),
-        },
+        peak_base_height_m: goal_split(&reports, |r| Some(r.peak_base_height_m)),
+        final_position_error_m: goal_split(&reports, |r| r.final_position_error_m),
         mean_final_position_error_m: stats(reports.iter().filter_map(|r| r.final_position_error_m))
             .map(|s| s.mean),
         rotation_deg: rotation_deg(&reports),
