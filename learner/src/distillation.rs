@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use warl_policy::mlp::with_slice;
 use warl_policy::student::MAX_HISTORY;
-use warl_policy::{Student, StudentDims};
+use warl_policy::{OdometrySource, Student, StudentDims};
 
 use crate::adam::Adam;
 use crate::error::{check_len, LearnerError, Result};
@@ -61,6 +61,10 @@ pub struct DistillConfig {
     pub estimator: bool,
     /// The estimator's hidden layers.
     pub estimator_hidden: Vec<usize>,
+    /// What the command slot holds after the start: `off` (the paper: no position signal;
+    /// the start's goal offset throughout) or `measured` (the offset to p* from odometry on
+    /// the measured base velocity, [`warl_policy::odometry`]; a deviation, needs `command`).
+    pub odometry: OdometrySource,
 }
 
 impl Default for DistillConfig {
@@ -79,6 +83,7 @@ impl Default for DistillConfig {
             command: true,
             estimator: false,
             estimator_hidden: vec![256, 128],
+            odometry: OdometrySource::Off,
         }
     }
 }
@@ -105,6 +110,12 @@ impl DistillConfig {
             return bad(
                 "estimator_hidden",
                 "needs at least one layer, each of width > 0",
+            );
+        }
+        if !self.odometry.is_off() && !self.command {
+            return bad(
+                "odometry",
+                "the odometry's offset to p* goes into the command slot: needs `command = true`",
             );
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
@@ -601,6 +612,14 @@ mod tests {
                 ..d()
             },
             "distill.estimator_hidden",
+        );
+        refused(
+            DistillConfig {
+                command: false,
+                odometry: OdometrySource::Measured,
+                ..d()
+            },
+            "distill.odometry",
         );
         let c = DistillConfig::default();
         c.validate().unwrap();

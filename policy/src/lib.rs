@@ -9,6 +9,7 @@
 //! | [`config`] | [`PolicyConfig`]: network shapes (rsl_rl names and defaults) |
 //! | [`model`] | [`ActorCritic`]: joint policy pi_j, optional wrench policy pi_w, critic |
 //! | [`student`] | [`Student`] pi_s(a \| o_prop), [`PropHistory`]: the deployable student |
+//! | [`odometry`] | [`Odometry`]: the student's dead-reckoned offset to p* (a deviation, off by default) |
 //! | [`normalizer`] | [`ObsNormalizer`], rsl_rl's `EmpiricalNormalization` |
 //! | [`distributions`] | diagonal Gaussian log-prob / entropy / KL (tensor and `f32`) |
 //! | [`mlp`] | [`mlp::Mlp`]: fused forward and hand-written backward (the learner's step runs through it) |
@@ -26,6 +27,7 @@ mod kernels;
 pub mod mlp;
 pub mod model;
 pub mod normalizer;
+pub mod odometry;
 pub mod sgemm;
 pub mod st;
 pub mod student;
@@ -36,5 +38,6 @@ pub use error::{PolicyError, Result};
 pub use mlp::DenseLayer;
 pub use model::{ActOutput, ActorCritic, ModelDims, WRENCH_DIM};
 pub use normalizer::{NormalizerState, ObsNormalizer};
+pub use odometry::{Odometry, OdometrySource};
 pub use sgemm::single_threaded;
 pub use student::{PropHistory, Student, StudentDims};

@@ -423,6 +423,12 @@ class World:
         phi = t ** 3 / (1.0 + t ** 3)
         return np.concatenate([w_body, g, q - self.q_def, qd, [phi]]).astype(np.float32)
 
+    def base_velocity(self, d):
+        """The body-frame base linear velocity (o_priv's last entries, and what a student's
+        measured odometry integrates)."""
+        _, _, rot = self.base_pose(d)
+        return rot.T @ d.qvel[self.bv:self.bv + 3]
+
     def observe_priv(self, d, target, q_target):
         """o_priv of a goal task (task.rs observe, after o_prop): the goal offset and the
         orientation error in the body frame, the 17 x 11 height scan at 0.1 m around the base
@@ -481,6 +487,7 @@ class Policy:
                              f"`{scene['task']['name']}`: {why}")
 
         self.teacher = "obs" in ins and "q_ref" in outs
+        self.odometry = False
         if self.teacher:
             layout = [(x.get("name"), x.get("size")) for x in scene["obs"].get("layout", [])]
             if scene["task"]["kind"] != "goal" or layout[len(PROP_LAYOUT):] != PRIV_LAYOUT:
@@ -529,6 +536,12 @@ class Policy:
         self.task = meta.get("task")
         self.name = meta.get("policy", "?")
         self.prop, self.cmd_dim = prop, cmd
+        odometry = meta.get("odometry", "off").split(":")[0]
+        if odometry not in ("off", "measured"):
+            raise bad(f"its odometry is {odometry!r}; this runner knows \"off\" and \"measured\"")
+        if odometry == "measured" and scene["task"]["kind"] != "goal":
+            raise bad("it integrates odometry towards a goal, and the task is not a goal task")
+        self.odometry = odometry == "measured"
 
     def __call__(self, history, command, priv=None):
         if self.teacher:
@@ -539,6 +552,61 @@ class Policy:
 
 # --------------------------------------------------------------------------------------------
 # Episodes.
+
+
+class Odometry:
+    """warl_policy::odometry, the same integrator: the offset to p* in the body frame that a
+    student distilled with `odometry = "measured"` reads in its command slot. Roll and pitch
+    from the projected gravity, yaw integrated from the body rates, p += dt (u_prev + u) / 2
+    with u = R v_body (yaw by the trapezoid too), both 0 at the start;
+    offset = R^T (command - p)."""
+
+    MIN_COS_PITCH = 0.1
+
+    def __init__(self, command, dt, omega, g, v_body):
+        self.command, self.dt = np.asarray(command, float), dt
+        self.yaw, self.p = 0.0, np.zeros(3)
+        rot, roll, pitch = self._rot(0.0, g)
+        self.u = rot @ np.asarray(v_body, float)
+        self.yaw_rate = self._yaw_rate(roll, pitch, omega)
+
+    @classmethod
+    def _yaw_rate(cls, roll, pitch, omega):
+        return (math.sin(roll) * float(omega[1]) + math.cos(roll) * float(omega[2])) \
+            / max(math.cos(pitch), cls.MIN_COS_PITCH)
+
+    @staticmethod
+    def _rot(yaw, g):
+        g = np.asarray(g, float) / max(float(np.linalg.norm(g)), 1e-6)
+        pitch = math.asin(min(1.0, max(-1.0, g[0])))
+        roll = math.atan2(-g[1], -g[2])
+        return yaw_matrix(yaw) @ axis_matrix(1, pitch) @ axis_matrix(0, roll), roll, pitch
+
+    def update(self, omega, g, v_body):
+        _, roll, pitch = self._rot(0.0, g)
+        rate = self._yaw_rate(roll, pitch, omega)
+        self.yaw += self.dt * 0.5 * (self.yaw_rate + rate)
+        self.yaw_rate = rate
+        rot, _, _ = self._rot(self.yaw, g)
+        u = rot @ np.asarray(v_body, float)
+        self.p += self.dt * 0.5 * (self.u + u)
+        self.u = u
+
+    def offset(self, g):
+        rot, _, _ = self._rot(self.yaw, g)
+        return rot.T @ (self.command - self.p)
+
+
+def axis_matrix(axis, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    if axis == 0:
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def yaw_matrix(yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def plan_episodes(world, scene, n, seed):
@@ -585,12 +653,18 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
         hist = np.zeros((k, policy.history, policy.prop), np.float32)
         cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
         priv = np.zeros((k, PRIV_DIM), np.float32) if policy.teacher else None
+        odo = [None] * k
         for e, i in enumerate(idx):
             d = datas[e]
             world.restore(d)
             d.qvel[world.bv:world.bv + 2] += plans[i]["v0"]  # a rigid motion of the robot
             mujoco.mj_forward(world.model, d)
             hist[e, :] = world.observe(d, 0)  # every slot holds the first o_prop
+            if policy.odometry:
+                o = hist[e, -1]
+                odo[e] = Odometry(plans[i]["command"], world.policy_dt, o[0:3], o[3:6],
+                                  world.base_velocity(d))
+                cmd[e] = odo[e].offset(hist[e, -1, 3:6])
             if priv is not None:
                 priv[e] = world.observe_priv(d, plans[i]["target"], q_target)
         record = record_first and b0 == 0
@@ -627,6 +701,10 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
                 elif step < steps:
                     hist[e, :-1] = hist[e, 1:]
                     hist[e, -1] = world.observe(d, step)
+                    if odo[e] is not None:
+                        o = hist[e, -1]
+                        odo[e].update(o[0:3], o[3:6], world.base_velocity(d))
+                        cmd[e] = odo[e].offset(o[3:6])
                     if priv is not None:
                         priv[e] = world.observe_priv(d, plans[idx[e]]["target"], q_target)
             if record and length[0] == step:
@@ -778,10 +856,21 @@ def cross_check(world, scene):
     for s in scripts:
         world.restore(d)
         heights, qs = [], []
-        for q_ref in s["q_ref"]:
+        # The odometry a `measured` student reads, against MuJoCo's own offset to a point 1 m
+        # ahead of the start, in the body frame (o_priv's goal offset).
+        p0, _, _ = world.base_pose(d)
+        target = p0 + yaw_matrix(world.start_yaw) @ np.array([1.0, 0.0, 0.0])
+        o = world.observe(d, 0)
+        odo = Odometry([1.0, 0.0, 0.0], world.policy_dt, o[0:3], o[3:6], world.base_velocity(d))
+        odo_err = 0.0
+        for step, q_ref in enumerate(s["q_ref"]):
             heights.append(world.base_z(d))
             qs.append(d.qpos[world.qadr].copy())
             world.simulate(d, np.asarray(q_ref, float))
+            o = world.observe(d, step + 1)
+            odo.update(o[0:3], o[3:6], world.base_velocity(d))
+            p, _, rot = world.base_pose(d)
+            odo_err = max(odo_err, float(np.abs(odo.offset(o[3:6]) - rot.T @ (target - p)).max()))
         mj, rp = np.asarray(heights), np.asarray(s["base_height"], float)
         if len(mj) != len(rp):
             raise UserError(f"open-loop script `{s['name']}`: {len(s['q_ref'])} q_ref rows "
@@ -795,6 +884,7 @@ def cross_check(world, scene):
             "rapier_peak_m": float(rp.max()),
             "mujoco_start_height_m": float(mj[0]),
             "rapier_start_height_m": float(rp[0]),
+            "odometry_max_abs_err_m": odo_err,
         })
         if s.get("q"):  # the joints' PD response, step by step (scenes before it had none)
             dq = np.abs(np.asarray(qs) - np.asarray(s["q"], float))
@@ -811,7 +901,8 @@ def cross_check(world, scene):
             "max_abs_joint_diff_rad": float(np.abs(world.start_q - np.asarray(sr["q"])).max()),
         }
     out["tolerance_m"] = CROSS_CHECK_TOL_M
-    out["ok"] = all(r["max_abs_diff_m"] <= CROSS_CHECK_TOL_M for r in rows)
+    out["ok"] = all(r["max_abs_diff_m"] <= CROSS_CHECK_TOL_M
+                    and r["odometry_max_abs_err_m"] <= CROSS_CHECK_TOL_M for r in rows)
     return out
 
 
@@ -881,7 +972,7 @@ def main(argv):
                       f"{r['mean_abs_diff_m']:.4f} m; peak mujoco {r['mujoco_peak_m']:.3f} / "
                       f"rapier {r['rapier_peak_m']:.3f} m; start {r['mujoco_start_height_m']:.3f}"
                       f" / {r['rapier_start_height_m']:.3f} m")
-            print("ok" if out["ok"] else f"FAIL: a difference above {CROSS_CHECK_TOL_M} m")
+            print("ok" if out["ok"] else f"FAIL: a base height or odometry difference above {CROSS_CHECK_TOL_M} m")
         return 0 if out["ok"] else 1
 
     kind = scene["task"]["kind"]

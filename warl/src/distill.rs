@@ -17,7 +17,7 @@ use clap::Args;
 use serde::Serialize;
 use tracing::info;
 use warl_learner::{DistillConfig, Distillation};
-use warl_policy::{ObsNormalizer, PropHistory, Student, StudentDims};
+use warl_policy::{ObsNormalizer, Odometry, OdometrySource, PropHistory, Student, StudentDims};
 use warl_sim::task::COMMAND_DIM;
 use warl_sim::{EnvConfig, Randomization, VecEnv, WrenchSource};
 
@@ -81,6 +81,49 @@ struct DistillLine {
     success_rate: Option<f64>,
     collect_time_s: f64,
     learn_time_s: f64,
+}
+
+/// What a student's command slot holds, step by step (`[distill] odometry`): the episode's
+/// command as the environment gives it (the start's goal offset), or the offset to p* that
+/// [`Odometry`] integrates from each robot's raw observation.
+pub struct StudentCommands {
+    /// The integrator and the base velocity's place in the raw observation.
+    odometry: Option<(Odometry, usize)>,
+}
+
+impl StudentCommands {
+    pub fn new(source: OdometrySource, env: &VecEnv) -> Result<Self> {
+        let odometry = match source {
+            OdometrySource::Off => None,
+            OdometrySource::Measured => {
+                let c = &env.spec.cfg;
+                anyhow::ensure!(
+                    !c.task.kind.is_dynamic(),
+                    "distill.odometry = \"measured\": task `{}` is a dynamic task, whose command is a turn, not a goal offset (use \"off\")",
+                    c.task.name
+                );
+                let (v_at, _) = warl_sim::task::obs_segment(
+                    c.task.kind,
+                    c.robot.num_joints(),
+                    warl_sim::task::BASE_VELOCITY,
+                )
+                .context("the observation has no base velocity for the odometry")?;
+                let n = env.num_envs();
+                Some((Odometry::new(n, c.sim.policy_dt()), v_at))
+            }
+        };
+        Ok(Self { odometry })
+    }
+
+    /// Every robot's command for its newest raw observation (`raw`, `n x obs_dim`); a robot
+    /// that `restart`s begins its odometry anew.
+    pub fn next(&mut self, env: &VecEnv, raw: &[f32], restart: impl Fn(usize) -> bool) -> Vec<f32> {
+        let commands = env.commands();
+        match &mut self.odometry {
+            None => commands,
+            Some((odo, v_at)) => odo.step_rows(raw, env.obs_dim(), *v_at, &commands, restart),
+        }
+    }
 }
 
 /// The o_prop normaliser: the teacher's statistics for the first `prop_dim` dims.
@@ -184,9 +227,13 @@ pub fn run(a: DistillArgs) -> Result<()> {
         norm.normalize(obs)?;
         Ok(())
     };
+    let mut commands = StudentCommands::new(cfg.odometry, &env)?;
     normalize(env.observations(), &mut obs)?;
     hist.push_rows(&obs, od, |_| true);
-    hist.set_commands(&env.commands(), COMMAND_DIM)?;
+    hist.set_commands(
+        &commands.next(&env, env.observations(), |_| true),
+        COMMAND_DIM,
+    )?;
     let bar = if a.no_progress {
         indicatif::ProgressBar::hidden()
     } else {
@@ -215,8 +262,13 @@ pub fn run(a: DistillArgs) -> Result<()> {
             episodes += out.episodes.len();
             successes += out.episodes.iter().filter(|e| e.success).count();
             normalize(&out.obs, &mut obs)?;
-            hist.push_rows(&obs, od, |i| out.terminated[i] || out.truncated[i]);
-            hist.set_commands(&env.commands(), COMMAND_DIM)?;
+            let ended: Vec<bool> = (out.terminated.iter().zip(&out.truncated))
+                .map(|(t, u)| *t || *u)
+                .collect();
+            hist.push_rows(&obs, od, |i| ended[i]);
+            // The step's buffers are the env's observations (`out` borrows it).
+            let c = commands.next(&env, env.observations(), |i| ended[i]);
+            hist.set_commands(&c, COMMAND_DIM)?;
         }
         let collect_time_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
@@ -305,4 +357,68 @@ fn teacher_task(a: &DistillArgs) -> Result<(String, String)> {
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     warl_durable::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Measured odometry, run on a real rapier episode, gives the teacher's own o_priv goal
+    /// offset (its position error in the body frame) to within centimetres: the student's
+    /// command slot then holds what the teacher reads as Delta p, no more.
+    #[test]
+    fn measured_odometry_tracks_the_teachers_goal_offset() {
+        let mut cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
+        cfg.task.reset_velocity_noise_m_s = 0.5;
+        cfg.task.stay_probability = 0.0;
+        let n = 4;
+        let mut env = VecEnv::new(cfg, n, 1, 3, false).unwrap();
+        env.set_wrench_source(WrenchSource::None);
+        let (od, ad) = (env.obs_dim(), env.action_dim());
+        let (dp_at, _) =
+            warl_sim::task::obs_segment(env.spec.cfg.task.kind, 12, "goal_offset_body").unwrap();
+        let mut commands = StudentCommands::new(OdometrySource::Measured, &env).unwrap();
+        let mut off = StudentCommands::new(OdometrySource::Off, &env).unwrap();
+        let obs0 = env.observations().to_vec();
+        let first = commands.next(&env, &obs0, |_| true);
+        assert_eq!(off.next(&env, &obs0, |_| true), env.commands());
+        let (mut worst, mut moved) = (0.0f32, 0.0f32);
+        // A wobble: each joint swings at its own phase for 2 s (the robots stamp, slide and
+        // turn by up to ~3 rad/s).
+        for t in 0..100 {
+            let actions: Vec<f32> = (0..n * ad)
+                .map(|k| 0.6 * ((t as f32) * 0.3 + k as f32).sin())
+                .collect();
+            let out = env.step(&actions).unwrap();
+            assert!(out.terminated.iter().chain(&out.truncated).all(|e| !e));
+            let raw = out.obs.clone();
+            let c = commands.next(&env, &raw, |_| false);
+            for i in 0..n {
+                let truth = &raw[i * od + dp_at..i * od + dp_at + 3];
+                for k in 0..3 {
+                    worst = worst.max((c[i * 3 + k] - truth[k]).abs());
+                    moved = moved.max((c[i * 3 + k] - first[i * 3 + k]).abs());
+                }
+            }
+        }
+        assert!(
+            moved > 0.3,
+            "the robots moved: the offset changed by {moved} m"
+        );
+        assert!(worst < 0.05, "odometry off the true offset by {worst} m");
+    }
+
+    #[test]
+    fn odometry_is_refused_on_a_dynamic_task() {
+        let cfg = EnvConfig::load("go2", "backflip").unwrap();
+        let env = VecEnv::new(cfg, 1, 1, 0, false).unwrap();
+        let e = StudentCommands::new(OdometrySource::Measured, &env)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("distill.odometry") && e.contains("dynamic"),
+            "{e}"
+        );
+    }
 }

@@ -388,6 +388,7 @@ enum DriverKind {
         student: warl_policy::Student,
         norm: ObsNormalizer,
         hist: warl_policy::PropHistory,
+        commands: crate::distill::StudentCommands,
         prop_dim: usize,
         props: Vec<f32>,
         actions: Vec<f32>,
@@ -523,11 +524,13 @@ impl Driver {
         );
         env.set_wrench_source(WrenchSource::None);
         env.set_iteration(meta.teacher_iteration);
+        let commands = crate::distill::StudentCommands::new(meta.config.odometry, &env)?;
         let mut driver = Driver {
             kind: DriverKind::Student {
                 student,
                 norm,
                 hist: warl_policy::PropHistory::new(n, d),
+                commands,
                 prop_dim,
                 props: vec![0.0f32; n * prop_dim],
                 actions: Vec::new(),
@@ -540,11 +543,13 @@ impl Driver {
     }
 
     /// The student's history takes each robot's current o_prop (normalised by the student's
-    /// own normaliser, which covers o_prop only) and command; `restart(i)` clears robot i's.
+    /// own normaliser, which covers o_prop only) and command (from odometry, if it was
+    /// distilled with it); `restart(i)` clears robot i's.
     fn push_history(&mut self, env: &VecEnv, restart: &dyn Fn(usize) -> bool) -> Result<()> {
         if let DriverKind::Student {
             norm,
             hist,
+            commands,
             prop_dim,
             props,
             ..
@@ -557,7 +562,7 @@ impl Driver {
             }
             norm.normalize(props)?;
             hist.push_rows(props, pd, restart);
-            hist.set_commands(&env.commands(), COMMAND_DIM)?;
+            hist.set_commands(&commands.next(env, obs, restart), COMMAND_DIM)?;
         }
         Ok(())
     }

@@ -22,7 +22,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
-use warl_policy::{ActorCritic, DenseLayer, ObsNormalizer, Student};
+use warl_policy::{ActorCritic, DenseLayer, ObsNormalizer, OdometrySource, Student};
 use warl_sim::task::{obs_layout, COMMAND_DIM};
 use warl_sim::{EnvConfig, EnvSpec};
 
@@ -77,6 +77,8 @@ pub struct Exportable {
     pub step_dim: usize,
     /// Raw command entries appended after the normalised history (student only).
     pub command_dim: usize,
+    /// What the command input holds after the start (`[distill] odometry`; student only).
+    pub odometry: OdometrySource,
     pub iteration: u64,
     pub task: String,
     pub robot: String,
@@ -102,6 +104,7 @@ impl Exportable {
                 history: d.history,
                 step_dim: d.prop_dim,
                 command_dim: d.command_dim,
+                odometry: meta.config.odometry,
                 iteration: meta.iterations,
                 task: a.task.clone().unwrap_or(meta.task),
                 robot: a.robot.clone().unwrap_or(meta.robot),
@@ -120,6 +123,7 @@ impl Exportable {
                 history: 1,
                 step_dim: obs_dim,
                 command_dim: 0,
+                odometry: OdometrySource::Off,
                 iteration: meta.iteration,
                 task,
                 robot,
@@ -327,6 +331,13 @@ fn metadata(e: &Exportable, spec: &EnvSpec) -> Result<Vec<(String, String)>> {
         m.push((
             "history_reset",
             "after a reset every history slot holds the first o_prop".into(),
+        ));
+        m.push((
+            "odometry",
+            match e.odometry {
+                OdometrySource::Off => "off: `command` is the start's goal offset in the start's heading frame for the whole episode".into(),
+                OdometrySource::Measured => "measured: `command` is, at every step, the offset to p* in the body frame that dead reckoning gives: roll and pitch from the projected gravity, yaw integrated from the body rates (yaw += policy_dt (sin roll w_y + cos roll w_z) / max(cos pitch, 0.1)), position p += policy_dt Rz(yaw) Ry(pitch) Rx(roll) v_body with the measured body-frame base velocity, both 0 at the start; command = R^T (goal offset - p) (warl_policy::odometry)".to_string(),
+            },
         ));
         if let Some(l) = e.estimator.last() {
             m.push((
