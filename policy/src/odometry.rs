@@ -102,8 +102,8 @@ impl Odometry {
         t.yaw += self.dt * 0.5 * (t.yaw_rate + rate);
         t.yaw_rate = rate;
         let u = rotate(t.yaw, pitch, roll, v_body);
-        for k in 0..3 {
-            t.p[k] += self.dt * 0.5 * (t.u[k] + u[k]);
+        for ((p, prev), now) in t.p.iter_mut().zip(t.u).zip(u) {
+            *p += self.dt * 0.5 * (prev + now);
         }
         t.u = u;
     }

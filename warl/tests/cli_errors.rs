@@ -115,6 +115,11 @@ fn train_config_errors_name_the_key() {
             "actor_hidden",
         ),
         (
+            "odometry-source",
+            ("distill.odometry", toml::Value::String("gps".into())),
+            "odometry",
+        ),
+        (
             "curriculum-mode",
             ("curriculum.mode", toml::Value::String("nope".into())),
             "mode",

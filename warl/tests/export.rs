@@ -149,7 +149,9 @@ fn the_student_runs_in_tract_as_in_warl() {
 fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
     // A short `warl distill` of the committed teacher with `[distill] estimator = true`: the
     // file then holds the estimator's MLP on the history and the concatenation feeding its
-    // estimate to the policy; tract must reproduce warl's forward through both.
+    // estimate to the policy; tract must reproduce warl's forward through both. With
+    // `odometry = "measured"` too: distilled, evaluated and exported with it, the file's
+    // metadata says what its `command` input holds.
     let tmp = TempDir::new("export-estimator");
     let int = |v: i64| toml::Value::Integer(v);
     let cfg = train_config(
@@ -165,6 +167,7 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
             ("distill.envs", int(8)),
             ("distill.steps_per_iteration", int(8)),
             ("distill.history", int(3)),
+            ("distill.odometry", toml::Value::String("measured".into())),
         ],
     );
     let out = tmp.join("student");
@@ -189,6 +192,26 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
     assert!(r.status.success(), "distill failed:\n{}", r.stderr);
     let meta = read_json(&out.join("student.json"));
     assert_eq!(meta["dims"]["estimate_dim"], 3, "{meta}");
+    assert_eq!(meta["config"]["odometry"], "measured", "{meta}");
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &out.display().to_string(),
+            "--task",
+            &hurdle().join("task.toml").display().to_string(),
+            "--robot",
+            "go2",
+            "--episodes",
+            "2",
+            "--envs",
+            "2",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
     let log = std::fs::read_to_string(out.join("distill.jsonl")).unwrap();
     let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
     assert!(
@@ -200,6 +223,17 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
         s["input_names"],
         serde_json::json!(["o_prop_history", "command"]),
         "the estimator adds no input"
+    );
+    use onnx_protobuf::Message;
+    let m = onnx_protobuf::ModelProto::parse_from_bytes(&std::fs::read(&onnx).unwrap()).unwrap();
+    let odometry = (m.metadata_props.iter())
+        .find(|e| e.key == "odometry")
+        .map(|e| e.value.clone());
+    assert!(
+        odometry
+            .as_deref()
+            .is_some_and(|v| v.starts_with("measured:")),
+        "{odometry:?}"
     );
     let (da, dq) = tract_vs_warl(&onnx, &s);
     eprintln!("estimator student: max relative |diff| actions {da:e}, max |diff| q_ref {dq:e}");
