@@ -28,7 +28,7 @@ trap 'rm -rf "$tmp"' EXIT
 run=results/hurdle-jump-go2-s4
 status=0
 for c in "$run/student:student" "$run:joint_policy" \
-    "results/hurdle-jump-go2-s4-drc/student-estimator:student_estimator"; do
+    "results/hurdle-jump-go2-s4-drc/student-odometry:student_odometry"; do
     ckpt=${c%%:*} name=${c##*:}
     "$WARL_BIN" export --checkpoint "$ckpt" --task "$run/task.toml" --out "$tmp/$name.onnx" \
         --samples 1000 --samples-out "$tmp/$name.json" > /dev/null
