@@ -566,8 +566,8 @@ class Odometry:
     def __init__(self, command, dt, omega, g, v_body):
         self.command, self.dt = np.asarray(command, float), dt
         self.yaw, self.p = 0.0, np.zeros(3)
-        rot, roll, pitch = self._rot(0.0, g)
-        self.u = rot @ np.asarray(v_body, float)
+        roll, pitch = self._tilt(g)
+        self.u = self._rot(0.0, roll, pitch) @ np.asarray(v_body, float)
         self.yaw_rate = self._yaw_rate(roll, pitch, omega)
 
     @classmethod
@@ -576,25 +576,25 @@ class Odometry:
             / max(math.cos(pitch), cls.MIN_COS_PITCH)
 
     @staticmethod
-    def _rot(yaw, g):
+    def _tilt(g):
         g = np.asarray(g, float) / max(float(np.linalg.norm(g)), 1e-6)
-        pitch = math.asin(min(1.0, max(-1.0, g[0])))
-        roll = math.atan2(-g[1], -g[2])
-        return yaw_matrix(yaw) @ axis_matrix(1, pitch) @ axis_matrix(0, roll), roll, pitch
+        return math.atan2(-g[1], -g[2]), math.asin(min(1.0, max(-1.0, g[0])))
+
+    @staticmethod
+    def _rot(yaw, roll, pitch):
+        return yaw_matrix(yaw) @ axis_matrix(1, pitch) @ axis_matrix(0, roll)
 
     def update(self, omega, g, v_body):
-        _, roll, pitch = self._rot(0.0, g)
+        roll, pitch = self._tilt(g)
         rate = self._yaw_rate(roll, pitch, omega)
         self.yaw += self.dt * 0.5 * (self.yaw_rate + rate)
         self.yaw_rate = rate
-        rot, _, _ = self._rot(self.yaw, g)
-        u = rot @ np.asarray(v_body, float)
+        u = self._rot(self.yaw, roll, pitch) @ np.asarray(v_body, float)
         self.p += self.dt * 0.5 * (self.u + u)
         self.u = u
 
     def offset(self, g):
-        rot, _, _ = self._rot(self.yaw, g)
-        return rot.T @ (self.command - self.p)
+        return self._rot(self.yaw, *self._tilt(g)).T @ (self.command - self.p)
 
 
 def axis_matrix(axis, angle):
