@@ -2,7 +2,7 @@
 # sim2sim in CI: MuJoCo from PyPI (pinned, target/sim2sim-venv) must (1) give base heights within
 # 5 cm of rapier's over 1 s of the open-loop scripts of `warl scene --open-loop` (the settled
 # stand and a crouch-and-jump) on HurdleJump and LedgeJump, and (2) run the exported committed
-# HurdleJump student for 20 episodes and report them, and (3) act like rapier's on a teacher's
+# HurdleJump student for 20 episodes beside its teacher and report them, and (3) act like rapier's on a teacher's
 # first step, fed the o_priv it builds. Success in MuJoCo is not asserted here
 # (results/sim2sim/README.md has the comparison); the runner's working is.
 set -euo pipefail
@@ -26,14 +26,25 @@ bash scripts/sim2sim.sh --task results/hurdle-jump-go2-s4/task.toml --robot go2 
 run=results/hurdle-jump-go2-s4
 "$WARL_BIN" export --checkpoint "$run/student" --task "$run/task.toml" \
     --out "$tmp/student.onnx" > /dev/null
+# Beside its teacher (the run's pi_j, on MuJoCo's o_priv): the imitation error, and one line
+# per episode whose failure reasons add up to the summary's.
+"$WARL_BIN" export --checkpoint "$run" --task "$run/task.toml" --out "$tmp/pi_j.onnx" > /dev/null
 bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$run/task.toml" --robot go2 \
-    --episodes 20 --json | tee "$tmp/out.json"
-python3 - "$tmp/out.json" <<'PY'
+    --episodes 20 --teacher "$tmp/pi_j.onnx" --episodes-out "$tmp/episodes.jsonl" --json \
+    | tee "$tmp/out.json"
+python3 - "$tmp/out.json" "$tmp/episodes.jsonl" <<'PY'
 import json, sys
 d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 assert d["engine"].startswith("mujoco "), d
 assert d["episodes"] == 20 and d["goal_episodes"] + d["stay_episodes"] == 20, d
 assert 0.0 <= d["success_rate"] <= 1.0, d
+im = d["imitation"]
+assert im["mse"] > 0 and 0 < len(im["window_mse"]) <= 8 and im["steps"] > 0, im
+eps = [json.loads(l) for l in open(sys.argv[2])]
+assert len(eps) == 20, len(eps)
+goal_failed = sum(1 for e in eps if not e["stay"] and not e["success"])
+assert sum(d["goal_failure_reasons"].values()) == goal_failed, (d["goal_failure_reasons"], goal_failed)
+assert all((e["failure"] is None) == e["success"] for e in eps), eps
 PY
 # (3) A teacher (pi_j, privileged o_priv built from MuJoCo's state): from the same settled stand
 # (a stay episode from rest, noslip so that the feet settle as in rapier) its first joint

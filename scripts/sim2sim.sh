@@ -7,7 +7,9 @@
 #
 #   scripts/sim2sim.sh --policy P.onnx --scene S.json --episodes N [--seed S] [--json]
 #                      [--video out.mp4] [--filmstrip out.png] [--envs-note]
-#                      [--trace first-episode.jsonl] [--noslip-iterations N] [--contact-timeconst S]
+#                      [--trace first-episode.jsonl] [--episodes-out per-episode.jsonl]
+#                      [--teacher pi_j.onnx]  (a student beside its teacher: imitation error)
+#                      [--noslip-iterations N] [--contact-timeconst S]
 #                      [--substeps K]
 #   scripts/sim2sim.sh --policy P.onnx --task hurdle-jump --robot go2 --episodes N
 #   (P.onnx: a student, or a run's joint policy pi_j: a teacher, on goal tasks, fed the

@@ -65,6 +65,13 @@ pub struct DistillConfig {
     /// the start's goal offset throughout) or `measured` (the offset to p* from odometry on
     /// the measured base velocity, [`warl_policy::odometry`]; a deviation, needs `command`).
     pub odometry: OdometrySource,
+    /// Uniform noise on the o_prop the student reads while it is distilled (never on the
+    /// teacher's observation, the estimator's target or the odometry): this level times
+    /// legged_gym's `noise_scales` per segment (`warl distill`'s `O_PROP_NOISE`: 0.2 rad/s on
+    /// the body rates, 0.05 on the projected gravity, 0.01 rad on the joint positions, 1.5
+    /// rad/s on the joint velocities). 0, the default, is the paper's (silent) rule; a
+    /// deviation for sim2sim (docs/deviations.md, "Teacher-student").
+    pub observation_noise: f32,
 }
 
 impl Default for DistillConfig {
@@ -84,6 +91,7 @@ impl Default for DistillConfig {
             estimator: false,
             estimator_hidden: vec![256, 128],
             odometry: OdometrySource::Off,
+            observation_noise: 0.0,
         }
     }
 }
@@ -120,6 +128,12 @@ impl DistillConfig {
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad("learning_rate", "must be finite and > 0");
+        }
+        if !(self.observation_noise.is_finite() && (0.0..=5.0).contains(&self.observation_noise)) {
+            return bad(
+                "observation_noise",
+                "must be in [0, 5] (a level on legged_gym's scales)",
+            );
         }
         for (f, v) in [
             ("iterations", self.iterations as usize),
@@ -403,7 +417,10 @@ fn push_grads(grads: &mut Vec<Vec<f32>>, layers: Vec<warl_policy::mlp::LayerGrad
     Ok(())
 }
 
-fn mse(y: &[f32], t: &[f32], saturation: Option<f32>) -> f32 {
+/// The DAgger loss: mean squared student-minus-teacher action error, zero where both lie
+/// beyond `saturation` on the same side (eq. (2) clips them to the same target). Public so
+/// that `warl eval --teacher` measures a student's imitation error in the same units.
+pub fn mse(y: &[f32], t: &[f32], saturation: Option<f32>) -> f32 {
     let s: f64 = y
         .iter()
         .zip(t)
@@ -621,6 +638,15 @@ mod tests {
             },
             "distill.odometry",
         );
+        for noise in [-0.1, f32::NAN, 6.0] {
+            refused(
+                DistillConfig {
+                    observation_noise: noise,
+                    ..d()
+                },
+                "distill.observation_noise",
+            );
+        }
         let c = DistillConfig::default();
         c.validate().unwrap();
         assert_eq!(c.beta(0), 1.0);

@@ -544,10 +544,52 @@ class Policy:
         self.odometry = odometry == "measured"
 
     def __call__(self, history, command, priv=None):
+        return self.run(history, command, priv)[1]
+
+    def run(self, history, command, priv=None):
+        """(actions, q_ref): the mean joint actions before eq. (2), and the joint targets."""
         if self.teacher:
             obs = np.concatenate([history[:, -1], priv], axis=1).astype(np.float32)
-            return self.sess.run(["q_ref"], {"obs": obs})[0]
-        return self.sess.run(["q_ref"], {"o_prop_history": history, "command": command})[0]
+            return self.sess.run(["actions", "q_ref"], {"obs": obs})
+        return self.sess.run(["actions", "q_ref"],
+                             {"o_prop_history": history, "command": command})
+
+
+class Imitation:
+    """`--teacher`: a student's disagreement with its teacher on the states the student visits
+    in MuJoCo, as `warl eval --teacher` measures it in rapier: the DAgger loss (squared action
+    error before eq. (2), zero where both saturate on the same side), overall and per window
+    of WINDOW policy steps from the episode's start."""
+
+    WINDOW = 25
+
+    def __init__(self, teacher, scene, acts=False):
+        if not teacher.teacher:
+            raise UserError("--teacher: expected a run's joint policy (input `obs`), got a "
+                            "student")
+        self.policy, self.acts = teacher, acts
+        self.saturation = 1.0 / float(scene["sim"]["lambda_joint"])
+        self.sums, self.counts = [], []
+
+    def record(self, student_actions, history, priv, step):
+        """Adds this step's error; returns the teacher's q_ref."""
+        t, q_ref = self.policy.run(history, None, priv)
+        m = self.saturation
+        both = ((t >= m) & (student_actions >= m)) | ((t <= -m) & (student_actions <= -m))
+        err = np.where(both, 0.0, student_actions - np.clip(t, -m, m)) ** 2
+        w = (step - 1) // self.WINDOW
+        while len(self.sums) <= w:
+            self.sums.append(0.0)
+            self.counts.append(0)
+        self.sums[w] += float(err.mean(axis=1).sum())
+        self.counts[w] += err.shape[0]
+        return q_ref
+
+    def report(self):
+        steps = sum(self.counts)
+        return {"mse": sum(self.sums) / max(steps, 1), "window_steps": self.WINDOW,
+                "window_mse": [s / max(c, 1) for s, c in zip(self.sums, self.counts)],
+                "steps": steps, "acting": "teacher" if self.acts else "student"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -635,10 +677,11 @@ def plan_episodes(world, scene, n, seed):
     return plans
 
 
-def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
+def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, imitation=None):
     """Runs the planned episodes, `batch` MjData at a time with one policy call per step.
     Returns one result per episode and, with record_first, the first episode's qpos at its
-    start and after every policy step (for rendering)."""
+    start and after every policy step (for rendering). With `imitation` (an Imitation), its
+    teacher is run beside the policy on every state."""
     task = scene["task"]
     steps = int(task["episode_steps"])
     fall_z = float(world.start_p[2]) - float(scene["sim"]["fall_depth"])
@@ -652,7 +695,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
         k = len(idx)
         hist = np.zeros((k, policy.history, policy.prop), np.float32)
         cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
-        priv = np.zeros((k, PRIV_DIM), np.float32) if policy.teacher else None
+        need_priv = policy.teacher or imitation is not None
+        priv = np.zeros((k, PRIV_DIM), np.float32) if need_priv else None
         odo = [None] * k
         for e, i in enumerate(idx):
             d = datas[e]
@@ -677,8 +721,13 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
         length = np.zeros(k, int)
         for step in range(1, steps + 1):
             act = np.flatnonzero(active)
-            q_ref = policy(hist[act], cmd[act],
-                           None if priv is None else priv[act]).astype(float)
+            p_act = None if priv is None else priv[act]
+            actions, q_ref = policy.run(hist[act], cmd[act], p_act)
+            q_ref = q_ref.astype(float)
+            if imitation is not None:
+                teacher_q = imitation.record(actions, hist[act], p_act, step)
+                if imitation.acts:
+                    q_ref = teacher_q.astype(float)
             if trace is not None and b0 == 0 and active[0]:
                 # As `warl eval --trace`: the o_prop the policy read, the base, its q_ref.
                 trace.append({"step": step - 1,
@@ -716,17 +765,55 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None):
             p_star = plans[i]["target"]
             if broke[e]:
                 err, ang = float("nan"), float("nan")
+                offset = [float("nan")] * 3
             else:
                 p, quat, _ = world.base_pose(d)
                 err = float(np.linalg.norm(p - p_star))
                 ang = rotation_angle(quat, q_target)
+                offset = (p - p_star).tolist()
             # task.rs success, judged on the state at the time-out; a fall is a failure.
-            ok = (not fell[e]) and err < tol_p and ang < tol_r
+            failure = failure_reason(fell[e], broke[e], err, tol_p, ang, tol_r)
+            ok = failure is None
             results[i] = {"stay": plans[i]["stay"], "success": bool(ok),
                           "terminated": bool(fell[e]), "non_finite": bool(broke[e]),
                           "length": int(length[e]), "peak_z": float(peak[e]),
-                          "final_position_error_m": err}
+                          "final_position_error_m": err,
+                          "final_orientation_error_deg": math.degrees(ang),
+                          "final_offset_m": offset,
+                          "failure": failure}
     return results, frames
+
+
+FAILURES = ("fell", "non_finite", "position", "orientation", "position_and_orientation")
+
+
+def failure_reason(fell, broke, err, tol_p, ang, tol_r):
+    """Why an episode failed, as sim/src/task.rs's Failure names it for a goal task: `fell`,
+    `non_finite`, `position` (only the distance to p* is at or over success_position_m),
+    `orientation` (only the angle to the target attitude is at or over
+    success_orientation_deg) or `position_and_orientation`; None for a success."""
+    if broke:
+        return "non_finite"
+    if fell:
+        return "fell"
+    far, turned = not err < tol_p, not ang < tol_r
+    if far and turned:
+        return "position_and_orientation"
+    if far:
+        return "position"
+    if turned:
+        return "orientation"
+    return None
+
+
+def failure_reasons(results):
+    """Counts of the goal episodes' failure reasons (see failure_reason), as `warl eval`'s
+    goal_failure_reasons."""
+    out = {k: 0 for k in FAILURES}
+    for r in results:
+        if not r["stay"] and r["failure"] is not None:
+            out[r["failure"]] += 1
+    return out
 
 
 def stats(values):
@@ -766,6 +853,8 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "peak_base_height_m": goal_split("peak_z"),
         "final_position_error_m": goal_split("final_position_error_m"),
         "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
+        "final_orientation_error_deg": goal_split("final_orientation_error_deg"),
+        "goal_failure_reasons": failure_reasons(results),
         "seed": args.seed,
         "wall_s": round(wall_s, 3),
         "episodes_wall_s": round(episodes_s, 3),
@@ -933,6 +1022,16 @@ def parse_args(argv):
                         "computed at its start (default 1: MuJoCo's timestep is dt)")
     p.add_argument("--trace", help="write the first episode step by step to this .jsonl "
                                    "(base position, raw o_prop, q_ref: as `warl eval --trace`)")
+    p.add_argument("--teacher", help="a run's joint policy (ONNX, `warl export` of the run): "
+                                     "run it beside the student on every MuJoCo state and "
+                                     "report their disagreement (`imitation`, as `warl eval "
+                                     "--teacher`)")
+    p.add_argument("--teacher-acts", action="store_true",
+                   help="with --teacher: the teacher acts, the student only watches (the "
+                        "imitation error on the teacher's states; success is the teacher's)")
+    p.add_argument("--episodes-out", help="write one JSON line per episode to this .jsonl "
+                                          "(stay or go, success, failure reason, final offset "
+                                          "to p*, final orientation error, peak height)")
     p.add_argument("--batch", type=int, default=50,
                    help="episodes stepped together (one policy call per step for all)")
     a = p.parse_args(argv)
@@ -989,15 +1088,28 @@ def main(argv):
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)
     trace = [] if args.trace else None
-    results, frames = run_episodes(world, policy, scene, plans, args.batch, record, trace)
+    if args.teacher_acts and not args.teacher:
+        raise UserError("--teacher-acts needs --teacher")
+    imitation = (Imitation(Policy(args.teacher, scene), scene, args.teacher_acts)
+                 if args.teacher else None)
+    if imitation is not None and policy.teacher:
+        raise UserError("--teacher: the policy is a joint policy already; give a student")
+    results, frames = run_episodes(world, policy, scene, plans, args.batch, record, trace,
+                                   imitation)
     episodes_s = time.perf_counter() - t1
     if trace is not None:
         with open(args.trace, "w") as f:
             for row in trace:
                 f.write(json.dumps(row) + "\n")
+    if args.episodes_out:
+        with open(args.episodes_out, "w") as f:
+            for k, r in enumerate(results):
+                f.write(json.dumps({"episode": k, **r}) + "\n")
     if record:
         render(world, frames, args.video, args.filmstrip, fps=round(1.0 / world.policy_dt))
     out = summarise(results, scene, world, args, time.perf_counter() - t0, episodes_s, policy)
+    if imitation is not None:
+        out["imitation"] = imitation.report()
     if args.json:
         print(json.dumps(out))
     else:

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::config::{EnvConfig, JointModel, TaskKind};
 use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
 use crate::randomization::EpisodePhysics;
-use crate::task::{self, RobotState, Target};
+use crate::task::{self, Failure, RobotState, Target};
 use crate::terrain::Terrain;
 use crate::wrench::{policy_wrench, Wrench, WrenchSource, WRENCH_ACTION_DIM};
 use crate::SimError;
@@ -160,6 +160,11 @@ pub struct EpisodeReport {
     /// a goal task's success judges against `success_position_m`); None when the state went
     /// non-finite. `scripts/python/sim2sim.py` reports the same for MuJoCo.
     pub final_position_error_m: Option<f32>,
+    /// Goal tasks: the attitude error at the last step, rad (what `success_orientation_deg`
+    /// judges); None for dynamic tasks and non-finite states.
+    pub final_orientation_error_rad: Option<f32>,
+    /// Which criterion failed, or how the episode ended early; None for a success.
+    pub failure: Option<Failure>,
     /// IslandTraverse: policy steps that ended with a foot on a foothold, and how many
     /// separate times a foot came down on one (None on other terrains).
     pub foothold_steps: Option<u32>,
@@ -170,6 +175,13 @@ pub struct EpisodeReport {
     /// Body-frame wrench applied at each step, kept for successful Joint+Wrench episodes
     /// (the curriculum's saved-wrench input, Sec. III-D).
     pub wrench: Option<Vec<[f32; 6]>>,
+}
+
+/// How an episode ended, as [`Env::finish`] reports it.
+struct EpisodeEnd {
+    failure: Option<Failure>,
+    final_position_error_m: Option<f32>,
+    final_orientation_error_rad: Option<f32>,
 }
 
 /// One robot's episode state.
@@ -474,7 +486,12 @@ impl Env {
         let sane = self.rw.is_sane(spec.cfg.sim.max_body_speed);
         if !sane {
             terms.iter_mut().for_each(|x| *x = 0.0);
-            let report = self.finish(spec, false, true, true, None);
+            let end = EpisodeEnd {
+                failure: Some(Failure::NonFinite),
+                final_position_error_m: None,
+                final_orientation_error_rad: None,
+            };
+            let report = self.finish(spec, end);
             self.reset(spec);
             self.observe(spec, obs);
             return EnvStep {
@@ -517,25 +534,29 @@ impl Env {
             task::observe(kind, &s, &self.target, self.theta, &spec.terrain, obs);
             return out;
         }
-        let ok =
-            timeout && !fell && task::success(kind, &spec.cfg.task, &s, &self.target, self.theta);
+        let failure = if fell {
+            Some(Failure::Fell)
+        } else {
+            task::failure(kind, &spec.cfg.task, &s, &self.target, self.theta)
+        };
         if out.truncated {
             task::observe(kind, &s, &self.target, self.theta, &spec.terrain, final_obs);
         }
-        out.report = self.finish(spec, ok, fell, false, Some((s.p - self.target.p).length()));
+        let end = EpisodeEnd {
+            failure,
+            final_position_error_m: Some((s.p - self.target.p).length()),
+            final_orientation_error_rad: task::final_orientation_error(kind, &s, &self.target),
+        };
+        out.report = self.finish(spec, end);
         self.reset(spec);
         self.observe(spec, obs);
         out
     }
 
-    fn finish(
-        &mut self,
-        spec: &EnvSpec,
-        success: bool,
-        terminated: bool,
-        non_finite: bool,
-        final_position_error_m: Option<f32>,
-    ) -> Option<EpisodeReport> {
+    fn finish(&mut self, spec: &EnvSpec, end: EpisodeEnd) -> Option<EpisodeReport> {
+        let success = end.failure.is_none();
+        let non_finite = end.failure == Some(Failure::NonFinite);
+        let terminated = non_finite || end.failure == Some(Failure::Fell);
         if std::mem::take(&mut self.warmup) {
             self.wrench_log.clear();
             return None;
@@ -550,7 +571,9 @@ impl Env {
             non_finite,
             ret: self.ret,
             peak_base_height_m: self.peak_z,
-            final_position_error_m,
+            final_position_error_m: end.final_position_error_m,
+            final_orientation_error_rad: end.final_orientation_error_rad,
+            failure: end.failure,
             foothold_steps: has_footholds.then_some(self.foothold_steps),
             foothold_touchdowns: has_footholds.then_some(self.foothold_touchdowns),
             rotation_rad: spec.cfg.task.kind.is_dynamic().then_some(self.theta),

@@ -26,6 +26,7 @@ pub use config::{
 };
 pub use env::{Env, EnvSpec, EpisodeReport, StepBuffers, VecEnv};
 pub use randomization::Randomization;
+pub use task::Failure;
 pub use wrench::{ReplayFeedback, Wrench, WrenchSource, WRENCH_ACTION_DIM};
 
 /// Errors of the simulation crate; each names the file or field and the reason.

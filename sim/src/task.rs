@@ -167,7 +167,98 @@ pub fn reward_terms(
     }
 }
 
-/// Success at the end of an episode (Sec. IV-B).
+/// Why an episode did not succeed: which of Sec. IV-B's criteria the state at the time-out
+/// missed, or how the episode ended early. `warl eval` counts them per goal episode
+/// (`goal_failure_reasons`), as `scripts/python/sim2sim.py` does in MuJoCo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Failure {
+    /// The base fell below the start height minus `sim.fall_depth`.
+    Fell,
+    /// The physics state went non-finite.
+    NonFinite,
+    /// Goal tasks: only the distance to p* was at or over `success_position_m`.
+    Position,
+    /// Goal tasks: only the attitude error was at or over `success_orientation_deg`.
+    Orientation,
+    PositionAndOrientation,
+    /// Dynamic tasks: only the rotation about the task axis missed `success_rotation_deg`.
+    Rotation,
+    /// Dynamic tasks: only the stand height missed `success_height_m`.
+    Height,
+    RotationAndHeight,
+}
+
+impl Failure {
+    /// Every reason a task of this kind can report, in order (the keys of the eval JSON).
+    pub fn all(kind: TaskKind) -> &'static [Failure] {
+        use Failure::*;
+        match kind {
+            TaskKind::Goal => &[
+                Fell,
+                NonFinite,
+                Position,
+                Orientation,
+                PositionAndOrientation,
+            ],
+            _ => &[Fell, NonFinite, Rotation, Height, RotationAndHeight],
+        }
+    }
+
+    /// The snake_case name the JSON reports use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Failure::Fell => "fell",
+            Failure::NonFinite => "non_finite",
+            Failure::Position => "position",
+            Failure::Orientation => "orientation",
+            Failure::PositionAndOrientation => "position_and_orientation",
+            Failure::Rotation => "rotation",
+            Failure::Height => "height",
+            Failure::RotationAndHeight => "rotation_and_height",
+        }
+    }
+}
+
+/// The criteria of Sec. IV-B on the state at the end of an episode: None is a success.
+pub fn failure(
+    kind: TaskKind,
+    task: &TaskConfig,
+    s: &RobotState,
+    target: &Target,
+    theta: f32,
+) -> Option<Failure> {
+    let (first, second) = match kind {
+        TaskKind::Goal => {
+            let d = (s.p - target.p).length();
+            let e = orientation_error(s.rot, target.rot).length();
+            (
+                d >= task.success_position_m || !d.is_finite(),
+                e >= task.success_orientation_deg.to_radians() || !e.is_finite(),
+            )
+        }
+        _ => {
+            let z = s.p.z - (target.p.z - target.z_star);
+            let a = (target.angle - theta).abs();
+            let h = (z - target.z_star).abs();
+            (
+                a >= task.success_rotation_deg.to_radians() || !a.is_finite(),
+                h >= task.success_height_m || !h.is_finite(),
+            )
+        }
+    };
+    let goal = kind == TaskKind::Goal;
+    match (first, second) {
+        (false, false) => None,
+        (true, false) if goal => Some(Failure::Position),
+        (false, true) if goal => Some(Failure::Orientation),
+        (true, true) if goal => Some(Failure::PositionAndOrientation),
+        (true, false) => Some(Failure::Rotation),
+        (false, true) => Some(Failure::Height),
+        (true, true) => Some(Failure::RotationAndHeight),
+    }
+}
+
+/// Success at the end of an episode (Sec. IV-B): no [`failure`].
 pub fn success(
     kind: TaskKind,
     task: &TaskConfig,
@@ -175,18 +266,13 @@ pub fn success(
     target: &Target,
     theta: f32,
 ) -> bool {
-    match kind {
-        TaskKind::Goal => {
-            let d = (s.p - target.p).length();
-            let e = orientation_error(s.rot, target.rot).length();
-            d < task.success_position_m && e < task.success_orientation_deg.to_radians()
-        }
-        _ => {
-            let z = s.p.z - (target.p.z - target.z_star);
-            (target.angle - theta).abs() < task.success_rotation_deg.to_radians()
-                && (z - target.z_star).abs() < task.success_height_m
-        }
-    }
+    failure(kind, task, s, target, theta).is_none()
+}
+
+/// The attitude error at the end of a goal episode (rad, what `success_orientation_deg`
+/// judges); None for dynamic tasks.
+pub fn final_orientation_error(kind: TaskKind, s: &RobotState, target: &Target) -> Option<f32> {
+    (kind == TaskKind::Goal).then(|| orientation_error(s.rot, target.rot).length())
 }
 
 /// The observation's segments in order, `(name, size)`: what [`observe`] writes, for anyone who

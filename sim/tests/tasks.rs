@@ -208,6 +208,46 @@ fn success_criteria() {
     assert!(!okd(0.35, std::f32::consts::TAU - 0.4), "23 deg short");
     assert!(!okd(0.41, std::f32::consts::TAU), "0.11 m high");
     assert!(!okd(0.3, 0.0), "no flip");
+
+    // The failure reason names the criterion that was missed.
+    use warl_sim::Failure;
+    let why = |p: Vector, r: Rotation| {
+        task::failure(TaskKind::Goal, &t, &state(p, r, &q, &q), &target, 0.0)
+    };
+    let turned = Rotation::from_rotation_z(46f32.to_radians());
+    assert_eq!(why(Vector::new(1.85, 0.0, 0.3), Rotation::IDENTITY), None);
+    assert_eq!(
+        why(Vector::new(1.79, 0.0, 0.3), Rotation::IDENTITY),
+        Some(Failure::Position)
+    );
+    assert_eq!(
+        why(Vector::new(2.0, 0.0, 0.3), turned),
+        Some(Failure::Orientation)
+    );
+    assert_eq!(
+        why(Vector::new(1.0, 0.0, 0.3), turned),
+        Some(Failure::PositionAndOrientation)
+    );
+    assert_eq!(
+        why(Vector::new(f32::NAN, 0.0, 0.3), Rotation::IDENTITY),
+        Some(Failure::Position)
+    );
+    let whyd = |z: f32, theta: f32| {
+        task::failure(
+            TaskKind::Backflip,
+            &d,
+            &state(Vector::new(0.0, 0.0, z), Rotation::IDENTITY, &q, &q),
+            &tgt,
+            theta,
+        )
+    };
+    assert_eq!(whyd(0.35, 0.0), Some(Failure::Rotation));
+    assert_eq!(whyd(0.41, std::f32::consts::TAU), Some(Failure::Height));
+    assert_eq!(whyd(0.5, 0.0), Some(Failure::RotationAndHeight));
+    for kind in [TaskKind::Goal, TaskKind::Backflip] {
+        let names: Vec<_> = Failure::all(kind).iter().map(|f| f.name()).collect();
+        assert_eq!(names.len(), 5, "{names:?}");
+    }
 }
 
 #[test]

@@ -83,6 +83,65 @@ struct DistillLine {
     learn_time_s: f64,
 }
 
+/// legged_gym's `noise_scales` (at `noise_level` 1) in o_prop's raw units, per segment of
+/// `warl_sim::task::obs_layout`; `[distill] observation_noise` multiplies them. The phase
+/// variable is a clock, not a sensor: no noise.
+pub const O_PROP_NOISE: [(&str, f32); 4] = [
+    ("base_angular_velocity_body", 0.2),
+    ("projected_gravity", 0.05),
+    ("joint_position_minus_q_def", 0.01),
+    ("joint_velocity", 1.5),
+];
+
+/// The student's view of o_prop under `[distill] observation_noise`: each row's o_prop plus
+/// uniform noise in +-level x [`O_PROP_NOISE`], then the teacher's normaliser.
+struct PropNoise {
+    /// Per o_prop entry: the half-width of its noise.
+    scale: Vec<f32>,
+    rng: rand_chacha::ChaCha8Rng,
+    rows: Vec<f32>,
+}
+
+impl PropNoise {
+    /// None at level 0 (the student reads what the teacher reads).
+    fn new(level: f32, env: &VecEnv, prop_dim: usize, seed: u64) -> Option<Self> {
+        if level == 0.0 {
+            return None;
+        }
+        let c = &env.spec.cfg;
+        let mut scale = Vec::with_capacity(prop_dim);
+        for (name, size) in warl_sim::task::obs_layout(c.task.kind, c.robot.num_joints()) {
+            let s = O_PROP_NOISE
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map_or(0.0, |(_, s)| level * s);
+            scale.extend(std::iter::repeat_n(s, size));
+        }
+        scale.truncate(prop_dim);
+        Some(Self {
+            scale,
+            rng: <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed ^ 0x6e6f_6973),
+            rows: Vec::new(),
+        })
+    }
+
+    /// `raw` (`n x od` observations) with noise on every row's o_prop, normalised.
+    fn rows(&mut self, raw: &[f32], od: usize, norm: &ObsNormalizer) -> Result<&[f32]> {
+        use rand::Rng;
+        self.rows.clear();
+        self.rows.extend_from_slice(raw);
+        for row in self.rows.chunks_mut(od) {
+            for (x, s) in row.iter_mut().zip(&self.scale) {
+                if *s > 0.0 {
+                    *x += self.rng.random_range(-*s..*s);
+                }
+            }
+        }
+        norm.normalize(&mut self.rows)?;
+        Ok(&self.rows)
+    }
+}
+
 /// What a student's command slot holds, step by step (`[distill] odometry`): the episode's
 /// command as the environment gives it (the start's goal offset), or the offset to p* that
 /// [`Odometry`] integrates from each robot's raw observation.
@@ -228,8 +287,12 @@ pub fn run(a: DistillArgs) -> Result<()> {
         Ok(())
     };
     let mut commands = StudentCommands::new(cfg.odometry, &env)?;
+    let mut noise = PropNoise::new(cfg.observation_noise, &env, prop_dim, a.seed);
     normalize(env.observations(), &mut obs)?;
-    hist.push_rows(&obs, od, |_| true);
+    match &mut noise {
+        Some(z) => hist.push_rows(z.rows(env.observations(), od, &norm)?, od, |_| true),
+        None => hist.push_rows(&obs, od, |_| true),
+    }
     hist.set_commands(
         &commands.next(&env, env.observations(), |_| true),
         COMMAND_DIM,
@@ -265,7 +328,10 @@ pub fn run(a: DistillArgs) -> Result<()> {
             let ended: Vec<bool> = (out.terminated.iter().zip(&out.truncated))
                 .map(|(t, u)| *t || *u)
                 .collect();
-            hist.push_rows(&obs, od, |i| ended[i]);
+            match &mut noise {
+                Some(z) => hist.push_rows(z.rows(&out.obs, od, &norm)?, od, |i| ended[i]),
+                None => hist.push_rows(&obs, od, |i| ended[i]),
+            }
             // The step's buffers are the env's observations (`out` borrows it).
             let c = commands.next(&env, env.observations(), |i| ended[i]);
             hist.set_commands(&c, COMMAND_DIM)?;
@@ -362,6 +428,46 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The student's noise follows legged_gym's scales segment by segment, stays within them,
+    /// and leaves the rest of the row (o_priv, the teacher's) untouched.
+    #[test]
+    fn observation_noise_follows_the_segments_and_spares_o_priv() {
+        let cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
+        let env = VecEnv::new(cfg, 3, 1, 0, false).unwrap();
+        let (od, nj) = (env.obs_dim(), env.num_joints());
+        let (prop_dim, _) = warl_sim::task::obs_dims(env.spec.cfg.task.kind, nj);
+        assert!(PropNoise::new(0.0, &env, prop_dim, 1).is_none());
+        let mut z = PropNoise::new(0.5, &env, prop_dim, 1).unwrap();
+        let mut want = vec![0.1f32; 3];
+        want.extend([0.025f32; 3]);
+        want.extend([0.005f32; 12]);
+        want.extend([0.75f32; 12]);
+        want.push(0.0);
+        assert_eq!(z.scale, want);
+        // A fresh normaliser (mean 0, variance 1: a scale of 1 / (1 + eps) <= 1): the rows
+        // come back as the clean rows normalised, plus at most the noise.
+        let norm = ObsNormalizer::new(od);
+        let raw = env.observations().to_vec();
+        let noisy = z.rows(&raw, od, &norm).unwrap().to_vec();
+        let mut clean = raw.clone();
+        norm.normalize(&mut clean).unwrap();
+        let raw = clean;
+        let mut moved = 0;
+        for (k, (a, b)) in raw.iter().zip(&noisy).enumerate() {
+            let j = k % od;
+            if j < prop_dim {
+                assert!((a - b).abs() <= want[j] + 1e-6, "entry {j}: {a} -> {b}");
+                moved += usize::from(a != b);
+            } else {
+                assert!(
+                    (a - b).abs() < 1e-6,
+                    "o_priv entry {j} must stay clean: {a} -> {b}"
+                );
+            }
+        }
+        assert!(moved >= 3 * 29, "noise on every noisy entry: {moved}");
+    }
 
     /// Measured odometry, run on a real rapier episode, gives the teacher's own o_priv goal
     /// offset (its position error in the body frame) to within centimetres: the student's

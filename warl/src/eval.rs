@@ -1,6 +1,7 @@
 //! `warl eval`: success rate of a checkpoint's policy, by default the joint policy alone
 //! (alpha 0: no wrench at all, the paper's deployment condition).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -11,7 +12,7 @@ use warl_curriculum::{SavedWrench, SwitchingCurriculum};
 use warl_policy::{ActorCritic, ObsNormalizer};
 use warl_sim::randomization::Interval;
 use warl_sim::task::COMMAND_DIM;
-use warl_sim::{EnvConfig, EpisodeReport, Randomization, VecEnv, WrenchSource};
+use warl_sim::{EnvConfig, EpisodeReport, Failure, Randomization, TaskKind, VecEnv, WrenchSource};
 
 /// Which policy runs, and how its episodes start: shared by `warl eval` and `warl render`.
 #[derive(Args, Clone)]
@@ -112,6 +113,126 @@ pub struct EvalArgs {
     /// its o_prop column compares with `scripts/sim2sim.sh --trace`.
     #[arg(long)]
     pub trace: Option<PathBuf>,
+    /// For a student: also run this joint policy (its teacher: a `warl train` run directory
+    /// or checkpoint) on every state the student visits, and report their disagreement
+    /// (`imitation`: the DAgger loss of `warl distill`'s `loss_new`, overall and per 25-step
+    /// window of the episode: where in the motion the student parts from its teacher).
+    /// `scripts/sim2sim.sh --teacher` measures the same in MuJoCo.
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// With --teacher: the teacher acts and the student only watches (DAgger's beta = 1), so
+    /// that `imitation` measures the student on the teacher's own states; success is then the
+    /// teacher's.
+    #[arg(long, requires = "teacher")]
+    pub teacher_acts: bool,
+}
+
+/// Steps per window of [`Imitation::window_mse`].
+const IMITATION_WINDOW: usize = 25;
+
+/// `warl eval --teacher`: a student's imitation error on its own states.
+#[derive(Serialize, Debug)]
+struct Imitation {
+    /// The DAgger loss over every step of every robot (`warl_learner::distillation::mse`:
+    /// joint actions, before eq. (2), zero where both saturate on the same side).
+    mse: f64,
+    /// The same per window of `window_steps` policy steps from the episode's start.
+    window_steps: usize,
+    window_mse: Vec<f64>,
+    steps: u64,
+    /// Who acted: `student` (its own states) or `teacher` (`--teacher-acts`).
+    acting: &'static str,
+}
+
+/// The teacher run beside a student (`--teacher`), with its running sums.
+struct Shadow {
+    model: ActorCritic,
+    norm: ObsNormalizer,
+    saturation: Option<f32>,
+    obs: Vec<f32>,
+    /// The teacher's joint actions at the last [`Shadow::record`], and whether they are the
+    /// ones stepped (`--teacher-acts`).
+    teacher: Vec<f32>,
+    acts: bool,
+    /// Each robot's step within its episode.
+    t: Vec<usize>,
+    sums: Vec<f64>,
+    counts: Vec<u64>,
+}
+
+impl Shadow {
+    fn new(path: &Path, env: &VecEnv, acts: bool) -> Result<Self> {
+        anyhow::ensure!(
+            !crate::load::is_student(path),
+            "--teacher: {} is a student; give the run directory of its teacher",
+            path.display()
+        );
+        let (model, norm, _) = crate::load::policy(path, "--teacher")?;
+        let d = model.dims();
+        anyhow::ensure!(
+            d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
+            "--teacher: {} expects obs {} / joints {}, the student's task has {} / {}",
+            path.display(),
+            d.obs_dim,
+            d.num_joints,
+            env.obs_dim(),
+            env.num_joints()
+        );
+        Ok(Self {
+            model,
+            norm,
+            saturation: Some(1.0 / env.spec.cfg.sim.lambda_joint),
+            obs: vec![0.0; env.num_envs() * env.obs_dim()],
+            teacher: Vec::new(),
+            acts,
+            t: vec![0; env.num_envs()],
+            sums: Vec::new(),
+            counts: Vec::new(),
+        })
+    }
+
+    /// The teacher's mean joint actions on the robots' current states, against the
+    /// student's `actions` (`n x joints`).
+    fn record(&mut self, env: &VecEnv, actions: &[f32]) -> Result<()> {
+        let (n, nj) = (env.num_envs(), env.num_joints());
+        self.obs.copy_from_slice(env.observations());
+        self.norm.normalize(&mut self.obs)?;
+        let (teacher, _) = self.model.act_deterministic(&self.obs, n)?;
+        self.teacher = teacher;
+        let teacher = &self.teacher;
+        for i in 0..n {
+            let r = i * nj..(i + 1) * nj;
+            let e =
+                warl_learner::distillation::mse(&actions[r.clone()], &teacher[r], self.saturation);
+            let w = self.t[i] / IMITATION_WINDOW;
+            if self.sums.len() <= w {
+                self.sums.resize(w + 1, 0.0);
+                self.counts.resize(w + 1, 0);
+            }
+            self.sums[w] += e as f64;
+            self.counts[w] += 1;
+        }
+        Ok(())
+    }
+
+    fn advance(&mut self, ended: &[bool]) {
+        for (t, e) in self.t.iter_mut().zip(ended) {
+            *t = if *e { 0 } else { *t + 1 };
+        }
+    }
+
+    fn report(&self) -> Imitation {
+        let steps: u64 = self.counts.iter().sum();
+        Imitation {
+            mse: self.sums.iter().sum::<f64>() / steps.max(1) as f64,
+            window_steps: IMITATION_WINDOW,
+            window_mse: (self.sums.iter().zip(&self.counts))
+                .map(|(s, c)| s / (*c).max(1) as f64)
+                .collect(),
+            steps,
+            acting: if self.acts { "teacher" } else { "student" },
+        }
+    }
 }
 
 /// One policy step of a traced episode (`warl eval --trace`).
@@ -167,10 +288,22 @@ struct EvalReport {
     /// The mean of that distance over every episode, stay ones included: the same number as
     /// `scripts/sim2sim.sh` prints for MuJoCo, for the side-by-side.
     mean_final_position_error_m: Option<f64>,
+    /// Goal tasks: the attitude error at each goal episode's end (deg), over the successes
+    /// and the failures (`success_orientation_deg` judges it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    final_orientation_error_deg: Option<SplitStats>,
+    /// Why the goal episodes failed, one count per reason of `warl_sim::Failure` (a goal
+    /// failure that landed on the mark but turned reads `orientation`); the same keys as
+    /// `scripts/sim2sim.sh` prints for MuJoCo.
+    goal_failure_reasons: BTreeMap<&'static str, usize>,
     /// Dynamic tasks (Backflip, BarrelRoll): the rotation about the task axis at the end of
     /// each goal episode (deg), over the successes and the failures (Table III judges it).
     #[serde(skip_serializing_if = "Option::is_none")]
     rotation_deg: Option<SplitStats>,
+    /// `--teacher`: the student's imitation error on its own states (on the teacher's, with
+    /// `--teacher-acts`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    imitation: Option<Imitation>,
     /// IslandTraverse: how the goal episodes used the two footholds.
     #[serde(skip_serializing_if = "Option::is_none")]
     footholds: Option<FootholdUse>,
@@ -222,6 +355,22 @@ struct Stats {
     min: f64,
     mean: f64,
     max: f64,
+}
+
+/// The goal episodes' failures counted by reason, every reason of the task's kind present.
+fn goal_failure_reasons(
+    kind: TaskKind,
+    reports: &[EpisodeReport],
+) -> BTreeMap<&'static str, usize> {
+    let mut out: BTreeMap<_, _> = Failure::all(kind).iter().map(|f| (f.name(), 0)).collect();
+    for f in reports
+        .iter()
+        .filter(|r| !r.stay_in_place)
+        .filter_map(|r| r.failure)
+    {
+        *out.entry(f.name()).or_default() += 1;
+    }
+    out
 }
 
 /// The goal episodes' final rotation (deg), successes and failures; None for goal tasks.
@@ -633,6 +782,7 @@ fn episodes(
     env: &mut VecEnv,
     episodes: usize,
     mut trace: Option<&mut Vec<TraceStep>>,
+    mut shadow: Option<&mut Shadow>,
 ) -> Result<Vec<EpisodeReport>> {
     let ad = env.action_dim();
     let mut reports = Vec::new();
@@ -642,10 +792,24 @@ fn episodes(
         if let (Some(t), false) = (trace.as_mut(), tracing_done) {
             t.push(trace_step(env, &actions[..ad]));
         }
+        let actions = match shadow.as_mut() {
+            Some(s) => {
+                s.record(env, actions)?;
+                if s.acts {
+                    &s.teacher[..]
+                } else {
+                    actions
+                }
+            }
+            None => actions,
+        };
         let out = env.step(actions)?;
         tracing_done |= out.episodes.iter().any(|e| e.env == 0);
         reports.extend(out.episodes.iter().cloned());
         let ended = ended(out);
+        if let Some(s) = shadow.as_mut() {
+            s.advance(&ended);
+        }
         driver.observe(env, &ended)?;
     }
     Ok(reports)
@@ -737,9 +901,25 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let solver_iterations = cfg.sim.solver_iterations;
     let randomization = cfg.sim.randomization.clone();
     let noise = cfg.task.reset_velocity_noise_m_s;
+    let kind = cfg.task.kind;
     let (mut driver, mut env) = Driver::new(&a.policy, cfg, a.envs, a.threads)?;
     let mut trace = a.trace.as_ref().map(|_| Vec::new());
-    let mut reports = episodes(&mut driver, &mut env, a.episodes, trace.as_mut())?;
+    let mut shadow = match &a.teacher {
+        Some(_) if !driver.is_student() => {
+            anyhow::bail!(
+                "--teacher: the checkpoint is a joint policy already; give a `warl distill` output"
+            )
+        }
+        Some(path) => Some(Shadow::new(path, &env, a.teacher_acts)?),
+        None => None,
+    };
+    let mut reports = episodes(
+        &mut driver,
+        &mut env,
+        a.episodes,
+        trace.as_mut(),
+        shadow.as_mut(),
+    )?;
     if let (Some(path), Some(t)) = (&a.trace, &trace) {
         let mut text = String::new();
         for s in t {
@@ -785,7 +965,14 @@ pub fn run(a: EvalArgs) -> Result<()> {
         final_position_error_m: goal_split(&reports, |r| r.final_position_error_m),
         mean_final_position_error_m: stats(reports.iter().filter_map(|r| r.final_position_error_m))
             .map(|s| s.mean),
+        final_orientation_error_deg: (kind == TaskKind::Goal).then(|| {
+            goal_split(&reports, |r| {
+                r.final_orientation_error_rad.map(f32::to_degrees)
+            })
+        }),
+        goal_failure_reasons: goal_failure_reasons(kind, &reports),
         rotation_deg: rotation_deg(&reports),
+        imitation: shadow.as_ref().map(Shadow::report),
         footholds: foothold_use(&reports),
         alpha: a_policy.alpha,
         replay_scale: a_policy.replay,

@@ -160,6 +160,20 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         "the teacher's: {rep}"
     );
 
+    // --teacher: the student's imitation error on its own states, in windows of 25 steps
+    // (reach episodes are 4 s = 200 steps: at most eight windows), the DAgger loss's units.
+    let r = eval(&student, &["--teacher", &teacher]);
+    assert!(r.status.success(), "eval --teacher:\n{}", r.stderr);
+    let rep: serde_json::Value =
+        serde_json::from_str(r.stdout.trim().lines().last().unwrap()).unwrap();
+    let im = &rep["imitation"];
+    let mse = im["mse"].as_f64().unwrap();
+    assert!(mse.is_finite() && mse > 0.0, "{rep}");
+    assert_eq!(im["window_steps"].as_u64(), Some(25), "{rep}");
+    let windows = im["window_mse"].as_array().unwrap();
+    assert!(!windows.is_empty() && windows.len() <= 8, "{rep}");
+    assert!(im["steps"].as_u64().unwrap() >= 8, "{rep}");
+
     // A student's episode traces too (no wrench; the o_prop it read, for sim2sim's --trace).
     let trace = tmp.path().join("student-trace.jsonl");
     let r = eval(&student, &["--trace", &trace.display().to_string()]);
@@ -190,6 +204,16 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
             "student with --alpha",
             eval(&student, &["--alpha", "0.5"]),
             "student has no wrench",
+        ),
+        (
+            "--teacher on a joint policy",
+            eval(&teacher, &["--teacher", &teacher]),
+            "--teacher: the checkpoint is a joint policy",
+        ),
+        (
+            "--teacher that is a student",
+            eval(&student, &["--teacher", &student]),
+            "is a student; give the run directory of its teacher",
         ),
         (
             "--history 0",

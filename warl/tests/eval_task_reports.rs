@@ -47,6 +47,8 @@ fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
         j.get("footholds").is_none(),
         "no footholds on the backflip floor: {j}"
     );
+    assert!(j.get("final_orientation_error_deg").is_none(), "{j}");
+    assert!(j["goal_failure_reasons"]["rotation"].is_u64(), "{j}");
 
     let j = train_and_eval(&tmp, "island-traverse");
     let f = &j["footholds"];
@@ -62,4 +64,26 @@ fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
     assert!(err["min"].as_f64().unwrap() > 0.5, "{j}");
     let mean = j["mean_final_position_error_m"].as_f64().unwrap();
     assert!(mean.is_finite() && mean > 0.0, "{j}");
+
+    // Every goal failure is counted under one reason, and one that ended 0.5 m off is never
+    // an orientation-only failure.
+    let reasons = j["goal_failure_reasons"].as_object().unwrap();
+    let keys: Vec<_> = reasons.keys().map(String::as_str).collect();
+    assert_eq!(
+        keys,
+        [
+            "fell",
+            "non_finite",
+            "orientation",
+            "position",
+            "position_and_orientation"
+        ],
+        "{j}"
+    );
+    let failed: u64 = reasons.values().map(|v| v.as_u64().unwrap()).sum();
+    let goals = j["goal_episodes"].as_f64().unwrap();
+    let expected = (goals * (1.0 - j["goal_success_rate"].as_f64().unwrap())).round() as u64;
+    assert_eq!(failed, expected, "{j}");
+    assert_eq!(reasons["orientation"], 0, "{j}");
+    assert!(j["final_orientation_error_deg"].is_object(), "{j}");
 }
