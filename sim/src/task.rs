@@ -227,13 +227,16 @@ pub fn failure(
     target: &Target,
     theta: f32,
 ) -> Option<Failure> {
-    let (first, second) = match kind {
+    use Failure::*;
+    // Per kind: whether each of its two criteria missed, and the reasons that names.
+    let (first, second, [only_first, only_second, both]) = match kind {
         TaskKind::Goal => {
             let d = (s.p - target.p).length();
             let e = orientation_error(s.rot, target.rot).length();
             (
                 d >= task.success_position_m || !d.is_finite(),
                 e >= task.success_orientation_deg.to_radians() || !e.is_finite(),
+                [Position, Orientation, PositionAndOrientation],
             )
         }
         _ => {
@@ -243,18 +246,15 @@ pub fn failure(
             (
                 a >= task.success_rotation_deg.to_radians() || !a.is_finite(),
                 h >= task.success_height_m || !h.is_finite(),
+                [Rotation, Height, RotationAndHeight],
             )
         }
     };
-    let goal = kind == TaskKind::Goal;
     match (first, second) {
         (false, false) => None,
-        (true, false) if goal => Some(Failure::Position),
-        (false, true) if goal => Some(Failure::Orientation),
-        (true, true) if goal => Some(Failure::PositionAndOrientation),
-        (true, false) => Some(Failure::Rotation),
-        (false, true) => Some(Failure::Height),
-        (true, true) => Some(Failure::RotationAndHeight),
+        (true, false) => Some(only_first),
+        (false, true) => Some(only_second),
+        (true, true) => Some(both),
     }
 }
 
