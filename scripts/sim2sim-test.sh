@@ -66,4 +66,24 @@ do = max(abs(a - b) for a, b in zip(r[0]["o_prop"], m[0]["o_prop"]))
 print(f"teacher step 0: q_ref {dq:.4f} rad apart, o_prop {do:.4f} apart")
 assert do < 0.05 and dq < 0.05, (dq, do)
 PY
+# (4) The student beside its teacher, the teacher acting, in one goal episode from rest in each
+# engine: both traces must hold everything the student read (scripts/python/input_swap.py
+# recomputes its actions from them: o_prop history and command) and the teacher's label.
+sed -e 's/^stay_probability.*/stay_probability = 0.0/' \
+    -e 's/^reset_velocity_noise_m_s.*/reset_velocity_noise_m_s = 0.0/' "$run/task.toml" > "$tmp/rest.toml"
+"$WARL_BIN" eval --checkpoint "$run/student" --task "$tmp/rest.toml" --robot go2 --episodes 1 \
+    --envs 1 --teacher "$run" --teacher-acts --trace "$tmp/rapier-student.jsonl" --json > /dev/null
+bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$tmp/rest.toml" --robot go2 \
+    --episodes 1 --teacher "$tmp/pi_j.onnx" --teacher-acts --trace "$tmp/mujoco-student.jsonl" \
+    --json > /dev/null
+target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy "$tmp/student.onnx" \
+    --steps 50 --json "$tmp/rapier-student.jsonl" "$tmp/mujoco-student.jsonl" | tee "$tmp/swap.json"
+python3 - "$tmp/swap.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read())
+for engine, row in d["engines"].items():
+    assert row["recomputed_max_abs_diff"] < 1e-3, (engine, row["recomputed_max_abs_diff"])
+    assert len(row["own_inputs"]) == 2 and all(v >= 0 for v in row["own_inputs"]), row
+assert set(d["mean_abs_input_difference"]) >= {"joint_velocity", "command"}, d
+PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

@@ -225,6 +225,30 @@ impl Distillation {
         })
     }
 
+    /// Continues from `student`, an earlier distillation's (`warl distill --init`), as if
+    /// `iteration` DAgger iterations had passed: beta resumes its schedule there. Its dims
+    /// and every layer's size must be this one's. Adam restarts and the dataset starts empty
+    /// (a student file keeps neither): the first iterations re-aggregate states.
+    pub fn warm_start(&mut self, student: Student, iteration: u64) -> Result<()> {
+        let shapes = |s: &Student| -> Result<Vec<(usize, usize)>> {
+            let mut v: Vec<(usize, usize)> =
+                s.layers()?.iter().map(|l| (l.in_dim, l.out_dim)).collect();
+            v.extend(s.estimator_layers()?.iter().map(|l| (l.in_dim, l.out_dim)));
+            Ok(v)
+        };
+        let (have, want) = (shapes(&student)?, shapes(&self.student)?);
+        if student.dims() != self.student.dims() || have != want {
+            return Err(LearnerError::InvalidInput(format!(
+                "warm start: the student has dims {:?} and layers {have:?}, this distillation {:?} and {want:?} (history, command, estimator or hidden sizes differ)",
+                student.dims(),
+                self.student.dims()
+            )));
+        }
+        self.student = student;
+        self.iteration = iteration;
+        Ok(())
+    }
+
     pub fn config(&self) -> &DistillConfig {
         &self.cfg
     }
@@ -467,6 +491,44 @@ mod tests {
         (0..n * d.input_dim())
             .map(|_| rng.random_range(-1.0..1.0))
             .collect()
+    }
+
+    #[test]
+    fn a_warm_start_keeps_the_trained_student_and_resumes_beta() {
+        let (n, d) = (64, dims());
+        let x = random_inputs(5, n, d);
+        let t: Vec<f32> = x
+            .chunks(d.input_dim())
+            .flat_map(|r| [r[0], -r[1]])
+            .collect();
+        let mut first = trainer(d, &[16], 3e-3, None);
+        for _ in 0..50 {
+            first.train_step(&x, &t, &[], n).unwrap();
+        }
+        let trained = first.loss(&x, &t, n).unwrap();
+        let copy = || {
+            Student::from_safetensors_bytes(&first.student().to_safetensors_bytes().unwrap())
+                .unwrap()
+        };
+        // Another seed: its own fresh weights, until the warm start replaces them.
+        let cfg = DistillConfig {
+            hidden: vec![16],
+            learning_rate: 3e-3,
+            ..Default::default()
+        };
+        let mut next = Distillation::new(cfg.clone(), d, None, 9).unwrap();
+        assert_ne!(next.loss(&x, &t, n).unwrap(), trained);
+        assert_eq!(next.beta(), 1.0);
+        next.warm_start(copy(), cfg.beta_iterations + 3).unwrap();
+        assert_eq!(next.loss(&x, &t, n).unwrap(), trained);
+        assert_eq!(next.iteration(), cfg.beta_iterations + 3);
+        assert_eq!(next.beta(), 0.0);
+        // Another shape is refused, naming what differs.
+        let mut wide = trainer(d, &[32], 3e-3, None);
+        let e = wide.warm_start(copy(), 0).unwrap_err().to_string();
+        assert!(e.contains("warm start") && e.contains("hidden"), "{e}");
+        let mut other = trainer(StudentDims { history: 3, ..d }, &[16], 3e-3, None);
+        assert!(other.warm_start(copy(), 0).is_err());
     }
 
     #[test]

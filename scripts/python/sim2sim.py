@@ -195,7 +195,7 @@ class World:
     """The compiled scene, its index maps, the PD law and the settled episode-start snapshot."""
 
     def __init__(self, scene, friction_rule="max", contact_timeconst=None, noslip_iterations=0,
-                 substeps=1):
+                 substeps=1, limit_timeconst=None):
         self.scene = scene
         self.substeps = substeps
         r, sim = scene["robot"], scene["sim"]
@@ -203,7 +203,7 @@ class World:
         self.friction_rule = friction_rule
         self.model, self.contact_friction = self._compile(scene, friction_rule,
                                                           contact_timeconst, noslip_iterations,
-                                                          substeps)
+                                                          substeps, limit_timeconst)
         m = self.model
         self.n = len(r["joints"])
         self.q_def = np.asarray(r["q_def"], float)
@@ -255,7 +255,8 @@ class World:
         self.start_q = d.qpos[self.qadr] - self.qref0
 
     @staticmethod
-    def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0, substeps=1):
+    def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0, substeps=1,
+                 limit_timeconst=None):
         """MJCF + terrain boxes + a light. The robot's geoms collide with the terrain only.
         Returns the model and the robot-terrain friction coefficients in effect (MuJoCo's and
         rapier's, one per distinct robot geom friction)."""
@@ -273,6 +274,13 @@ class World:
             # it (results/sim2sim/README.md, "The settled stance").
             spec.option.noslip_iterations = noslip_iterations
         spec.option.gravity = [0.0, 0.0, -9.81]
+        if limit_timeconst is not None:
+            # MuJoCo's joint limits are soft constraints (solreflimit, 0.02 s by default);
+            # rapier's impulse-joint limits are close to hard. Policies that drive joints into
+            # their stops (targets clamped at the range) meet the two differently.
+            for j in spec.joints:
+                if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+                    j.solref_limit = [limit_timeconst, 1.0]
         spec.visual.global_.offwidth = max(640, RENDER_W)
         spec.visual.global_.offheight = max(480, RENDER_H)
         robot_frictions = set()
@@ -570,10 +578,13 @@ class Imitation:
         self.policy, self.acts = teacher, acts
         self.saturation = 1.0 / float(scene["sim"]["lambda_joint"])
         self.sums, self.counts = [], []
+        self.last_actions = None
 
     def record(self, student_actions, history, priv, step):
-        """Adds this step's error; returns the teacher's q_ref."""
+        """Adds this step's error; returns the teacher's q_ref (its actions a_j stay in
+        `last_actions`, for the trace)."""
         t, q_ref = self.policy.run(history, None, priv)
+        self.last_actions = t
         m = self.saturation
         both = ((t >= m) & (student_actions >= m)) | ((t <= -m) & (student_actions <= -m))
         err = np.where(both, 0.0, student_actions - np.clip(t, -m, m)) ** 2
@@ -730,10 +741,16 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                     q_ref = teacher_q.astype(float)
             if trace is not None and b0 == 0 and active[0]:
                 # As `warl eval --trace`: the o_prop the policy read, the base, its q_ref.
-                trace.append({"step": step - 1,
-                              "base_pos_m": world.base_pose(datas[0])[0].tolist(),
-                              "o_prop": hist[0, -1].tolist(),
-                              "joint_targets": q_ref[0].tolist()})
+                row = {"step": step - 1,
+                       "base_pos_m": world.base_pose(datas[0])[0].tolist(),
+                       "o_prop": hist[0, -1].tolist(),
+                       "joint_targets": q_ref[0].tolist(),
+                       "joint_actions": actions[0].tolist()}
+                if not policy.teacher:
+                    row["command"] = cmd[0].tolist()
+                if imitation is not None:
+                    row["teacher_actions"] = imitation.last_actions[0].tolist()
+                trace.append(row)
             for e, qr in zip(act, q_ref):
                 d = datas[e]
                 world.simulate(d, qr)
@@ -863,6 +880,7 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "reset_velocity_noise_m_s": scene["task"]["reset_velocity_noise_m_s"],
         "friction_rule": args.friction,
         "contact_timeconst_s": args.contact_timeconst,
+        "limit_timeconst_s": args.limit_timeconst,
         "noslip_iterations": args.noslip_iterations,
         "substeps": args.substeps,
         "contact_friction": world.contact_friction,
@@ -1014,6 +1032,9 @@ def parse_args(argv):
     p.add_argument("--contact-timeconst", type=float, default=None,
                    help="MuJoCo contact solref time constant, s (default MuJoCo's 0.02; "
                         "smaller is stiffer, at least 2 x dt / substeps)")
+    p.add_argument("--limit-timeconst", type=float, default=None,
+                   help="MuJoCo joint-limit solref time constant, s (default MuJoCo's 0.02; "
+                        "smaller is a harder stop, at least 2 x dt / substeps)")
     p.add_argument("--noslip-iterations", type=int, default=0,
                    help="MuJoCo noslip solver iterations (default 0, MuJoCo's): no tangential "
                         "creep of loaded contacts, as rapier's friction")
@@ -1041,6 +1062,8 @@ def parse_args(argv):
         p.error("--episodes and --batch must be at least 1")
     if a.contact_timeconst is not None and not a.contact_timeconst > 0:
         p.error("--contact-timeconst must be > 0")
+    if a.limit_timeconst is not None and not a.limit_timeconst > 0:
+        p.error("--limit-timeconst must be > 0")
     if a.substeps < 1:
         p.error("--substeps must be >= 1")
     if a.noslip_iterations < 0:
@@ -1054,7 +1077,7 @@ def main(argv):
     scene = load_scene(args.scene)
     if args.cross_check:
         world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                      args.substeps)
+                      args.substeps, args.limit_timeconst)
         out = cross_check(world, scene)
         out["friction_rule"] = args.friction
         out["noslip_iterations"] = args.noslip_iterations
@@ -1083,7 +1106,7 @@ def main(argv):
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
     world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                  args.substeps)
+                  args.substeps, args.limit_timeconst)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)

@@ -43,8 +43,15 @@ pub struct DistillArgs {
     /// configs/train/default.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// DAgger iterations to run (with --init: more, after the student's own).
     #[arg(long)]
     pub iterations: Option<u64>,
+    /// Go on from an earlier student of the same teacher and shape (a `warl distill --out`
+    /// directory): its weights, its iteration count (beta resumes there); Adam and the dataset
+    /// start afresh. The config's `[distill]` must give the same history, command, estimator
+    /// and hidden sizes.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
     #[arg(long)]
     pub envs: Option<usize>,
     #[arg(long)]
@@ -264,6 +271,10 @@ pub fn run(a: DistillArgs) -> Result<()> {
     // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
     let saturation = Some(1.0 / env.spec.cfg.sim.lambda_joint);
     let mut dagger = Distillation::new(cfg.clone(), dims, saturation, a.seed)?;
+    let first = match &a.init {
+        Some(p) => warm_start(&mut dagger, p, &a.teacher, meta.iteration)?,
+        None => 0,
+    };
     let prop_norm = prop_normalizer(&norm, prop_dim)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let log_path = a.out.join("distill.jsonl");
@@ -306,7 +317,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    for it in 0..cfg.iterations {
+    for it in first..first + cfg.iterations {
         let t0 = Instant::now();
         let beta = dagger.beta();
         let (mut episodes, mut successes) = (0usize, 0usize);
@@ -381,9 +392,41 @@ pub fn run(a: DistillArgs) -> Result<()> {
     bar.finish_and_clear();
     println!(
         "{}",
-        serde_json::json!({"student": a.out.join("student.json"), "iterations": cfg.iterations, "log": log_path})
+        serde_json::json!({"student": a.out.join("student.json"), "iterations": first + cfg.iterations, "log": log_path})
     );
     Ok(())
+}
+
+/// `--init`: loads the earlier student at `path` into `dagger`; returns its iterations.
+fn warm_start(
+    dagger: &mut Distillation,
+    path: &Path,
+    teacher: &Path,
+    teacher_iteration: u64,
+) -> Result<u64> {
+    let (student, _, meta) =
+        crate::load::student(path).with_context(|| format!("--init {}", path.display()))?;
+    let same = |p: &Path| std::fs::canonicalize(crate::load::locate(p)).ok();
+    anyhow::ensure!(
+        same(&meta.teacher) == same(teacher),
+        "--init {}: distilled from {}, not from --teacher {}",
+        path.display(),
+        meta.teacher.display(),
+        teacher.display()
+    );
+    anyhow::ensure!(
+        meta.teacher_iteration == teacher_iteration,
+        "--init {}: distilled from the teacher's iteration {}, --teacher {} is at {}",
+        path.display(),
+        meta.teacher_iteration,
+        teacher.display(),
+        teacher_iteration
+    );
+    dagger
+        .warm_start(student, meta.iterations)
+        .with_context(|| format!("--init {}", path.display()))?;
+    info!(init = %path.display(), iterations = meta.iterations, "going on from an earlier student");
+    Ok(meta.iterations)
 }
 
 fn save(

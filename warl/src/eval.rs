@@ -243,8 +243,16 @@ pub struct TraceStep {
     pub time_s: f32,
     /// The joint targets q_ref of eq. (2) chosen at this step (rad, the robot's joint order).
     pub joint_targets: Vec<f32>,
-    /// The policy's joint actions a_j before eq. (2)'s scaling.
+    /// The evaluated policy's joint actions a_j before eq. (2)'s scaling (with
+    /// `--teacher-acts`, the student's, which only watches; `joint_targets` are the teacher's).
     pub joint_actions: Vec<f32>,
+    /// With `--teacher`: the teacher's joint actions on the same state (the student's label).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub teacher_actions: Vec<f32>,
+    /// A student's command slot at this step (the goal offset, or its odometry's offset to
+    /// p*; empty for pi_j): with `o_prop`, everything the student read.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub command: Vec<f32>,
     /// Body-frame force (N) and torque (N m) applied during this step, after alpha (or the
     /// replay scale).
     pub force_n: [f32; 3],
@@ -564,6 +572,19 @@ impl Driver {
         matches!(self.kind, DriverKind::Student { .. })
     }
 
+    /// Robot `i`'s command slot as the student reads it at the next [`Driver::actions`]
+    /// (empty for pi_j, or a student without a command).
+    pub fn command(&self, i: usize) -> &[f32] {
+        match &self.kind {
+            DriverKind::Student { student, hist, .. } => {
+                let d = student.dims();
+                let w = d.input_dim();
+                &hist.rows()[i * w + w - d.command_dim..(i + 1) * w]
+            }
+            DriverKind::Teacher { .. } => &[],
+        }
+    }
+
     fn teacher(a: &PolicyArgs, cfg: EnvConfig, n: usize, threads: usize) -> Result<(Self, VecEnv)> {
         let (model, norm, meta) = crate::load::policy(&a.checkpoint, "--checkpoint")?;
         let has_wrench = model.has_wrench();
@@ -788,21 +809,31 @@ fn episodes(
     let mut reports = Vec::new();
     let mut tracing_done = false;
     while reports.len() < episodes || (trace.is_some() && !tracing_done) {
-        let actions = driver.actions(env)?;
-        if let (Some(t), false) = (trace.as_mut(), tracing_done) {
-            t.push(trace_step(env, &actions[..ad]));
-        }
-        let actions = match shadow.as_mut() {
-            Some(s) => {
-                s.record(env, actions)?;
-                if s.acts {
-                    &s.teacher[..]
-                } else {
-                    actions
-                }
-            }
-            None => actions,
+        let tracing = trace.is_some() && !tracing_done;
+        // Read before `actions`, which borrows the driver (the command is the last observe's).
+        let command = if tracing {
+            driver.command(0).to_vec()
+        } else {
+            Vec::new()
         };
+        let own = driver.actions(env)?;
+        if let Some(s) = shadow.as_mut() {
+            s.record(env, own)?;
+        }
+        let actions = match shadow.as_ref() {
+            Some(s) if s.acts => &s.teacher[..],
+            _ => own,
+        };
+        if let (Some(t), true) = (trace.as_mut(), tracing) {
+            let nj = env.num_joints();
+            let mut row = trace_step(env, &actions[..ad]);
+            row.joint_actions = own[..nj].to_vec();
+            if let Some(s) = shadow.as_ref() {
+                row.teacher_actions = s.teacher[..nj].to_vec();
+            }
+            row.command = command;
+            t.push(row);
+        }
         let out = env.step(actions)?;
         tracing_done |= out.episodes.iter().any(|e| e.env == 0);
         reports.extend(out.episodes.iter().cloned());
@@ -873,6 +904,8 @@ fn trace_step(env: &VecEnv, action: &[f32]) -> TraceStep {
         time_s: step as f32 * spec.cfg.sim.policy_dt(),
         joint_targets: q_ref,
         joint_actions: action[..nj].to_vec(),
+        teacher_actions: Vec::new(),
+        command: Vec::new(),
         force_n: [w[0], w[1], w[2]],
         torque_nm: [w[3], w[4], w[5]],
         base_height_m: e.rw.torso().translation().z,

@@ -195,6 +195,96 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     for l in &lines {
         assert_eq!(l["wrench_source"], "none", "{l}");
         assert_eq!(l["o_prop"].as_array().unwrap().len(), 31, "{l}");
+        // Its command slot: with o_prop, all it read.
+        assert_eq!(l["command"].as_array().unwrap().len(), 3, "{l}");
+        assert!(l.get("teacher_actions").is_none(), "{l}");
+    }
+    // Beside its teacher, the teacher acting: each row holds the teacher's label, and the
+    // targets stepped are the teacher's (its actions through eq. (2)), not the student's.
+    let r = eval(
+        &student,
+        &[
+            "--trace",
+            &trace.display().to_string(),
+            "--teacher",
+            &teacher,
+            "--teacher-acts",
+        ],
+    );
+    assert!(r.status.success(), "eval --trace --teacher-acts:\n{}", r.stderr);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let floats = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    for l in &lines {
+        let (own, label) = (floats(&l["joint_actions"]), floats(&l["teacher_actions"]));
+        assert_eq!((own.len(), label.len()), (12, 12), "{l}");
+        assert_ne!(own, label, "the student's actions and the teacher's: {l}");
+    }
+
+    // --init: go on from the student for two more iterations, beta already 0.
+    let more = tmp.join("student-more");
+    let distill_to = |dir: &std::path::Path, extra: &[&str]| {
+        let mut a = args(&[
+            "distill",
+            "--teacher",
+            &teacher,
+            "--task",
+            "reach",
+            "--config",
+            &cfg,
+            "--out",
+            &dir.display().to_string(),
+            "--no-progress",
+        ]);
+        a.extend(args(extra));
+        warl(&a, tmp.path(), Duration::from_secs(60))
+    };
+    let r = distill_to(&more, &["--init", &student, "--iterations", "2"]);
+    assert!(r.status.success(), "distill --init:\n{}", r.stderr);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(more.join("distill.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let its: Vec<u64> = lines.iter().map(|l| l["iteration"].as_u64().unwrap()).collect();
+    assert_eq!(its, [6, 7], "{lines:?}");
+    assert!(lines.iter().all(|l| l["beta"].as_f64() == Some(0.0)), "{lines:?}");
+    // It starts where the student was: its error on the first new states is the student's
+    // own level, not an untrained network's (loss(0) above).
+    let first_loss = lines[0]["loss_new"].as_f64().unwrap();
+    assert!(first_loss < 0.5 * loss(0), "{first_loss} against {}", loss(0));
+    let meta_more = read_json(&more.join("student.json"));
+    assert_eq!(meta_more["iterations"].as_u64(), Some(8), "{meta_more}");
+    for (what, r, want) in [
+        (
+            "--init of another shape",
+            distill_to(
+                &tmp.join("student-h2"),
+                &["--init", &student, "--history", "2", "--iterations", "1"],
+            ),
+            "warm start",
+        ),
+        (
+            "--init that is not a student",
+            distill_to(
+                &tmp.join("student-x"),
+                &["--init", &teacher, "--iterations", "1"],
+            ),
+            "--init ",
+        ),
+    ] {
+        assert!(!r.status.success(), "{what}: must fail");
+        assert!(r.stderr.contains(want), "{what}: want {want:?} in:\n{}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{what}: panicked:\n{}", r.stderr);
     }
 
     // Bad input: named, no panic, nothing saved lost.
