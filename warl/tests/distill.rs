@@ -211,7 +211,11 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
             "--teacher-acts",
         ],
     );
-    assert!(r.status.success(), "eval --trace --teacher-acts:\n{}", r.stderr);
+    assert!(
+        r.status.success(),
+        "eval --trace --teacher-acts:\n{}",
+        r.stderr
+    );
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
         .unwrap()
         .lines()
@@ -255,13 +259,23 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    let its: Vec<u64> = lines.iter().map(|l| l["iteration"].as_u64().unwrap()).collect();
+    let its: Vec<u64> = lines
+        .iter()
+        .map(|l| l["iteration"].as_u64().unwrap())
+        .collect();
     assert_eq!(its, [6, 7], "{lines:?}");
-    assert!(lines.iter().all(|l| l["beta"].as_f64() == Some(0.0)), "{lines:?}");
+    assert!(
+        lines.iter().all(|l| l["beta"].as_f64() == Some(0.0)),
+        "{lines:?}"
+    );
     // It starts where the student was: its error on the first new states is the student's
     // own level, not an untrained network's (loss(0) above).
     let first_loss = lines[0]["loss_new"].as_f64().unwrap();
-    assert!(first_loss < 0.5 * loss(0), "{first_loss} against {}", loss(0));
+    assert!(
+        first_loss < 0.5 * loss(0),
+        "{first_loss} against {}",
+        loss(0)
+    );
     let meta_more = read_json(&more.join("student.json"));
     assert_eq!(meta_more["iterations"].as_u64(), Some(8), "{meta_more}");
     for (what, r, want) in [
@@ -283,8 +297,16 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         ),
     ] {
         assert!(!r.status.success(), "{what}: must fail");
-        assert!(r.stderr.contains(want), "{what}: want {want:?} in:\n{}", r.stderr);
-        assert!(!r.stderr.contains("panicked"), "{what}: panicked:\n{}", r.stderr);
+        assert!(
+            r.stderr.contains(want),
+            "{what}: want {want:?} in:\n{}",
+            r.stderr
+        );
+        assert!(
+            !r.stderr.contains("panicked"),
+            "{what}: panicked:\n{}",
+            r.stderr
+        );
     }
 
     // Bad input: named, no panic, nothing saved lost.
