@@ -79,14 +79,17 @@ def main():
     idx = np.stack([np.clip(np.arange(t - hist_len + 1, t + 1), 0, None) for t in range(steps)])
     m = 1.0 / lam
 
+    def sq_err(y, t):
+        """The DAgger loss's terms: zero where both saturate on the same side."""
+        both = ((t >= m) & (y >= m)) | ((t <= -m) & (y <= -m))
+        return np.where(both, 0.0, y - np.clip(t, -m, m)) ** 2
+
     def error(o, cmd, label):
         feeds = {"o_prop_history": o[idx]}
         if "command" in names:
             feeds["command"] = cmd[:steps]
         y = sess.run(["actions"], feeds)[0]
-        t = label[:steps]
-        both = ((t >= m) & (y >= m)) | ((t <= -m) & (y <= -m))
-        e = np.where(both, 0.0, y - np.clip(t, -m, m)) ** 2
+        e = sq_err(y, label[:steps])
         return [float(e[lo:lo + WINDOW].mean()) for lo in range(0, steps, WINDOW)], y
 
     report = {"steps": steps, "window_steps": WINDOW, "engines": {}}
@@ -96,7 +99,7 @@ def main():
         base, y = error(o, cmd, label)
         row = {"own_inputs": base,
                "recomputed_max_abs_diff": float(np.abs(y - own[:steps]).max()),
-               f"with_{there}s": {}}
+               "swapped_from": there, "swapped": {}}
         for name, s in segs + [("command", None)]:
             if name == "phase_variable":
                 continue
@@ -107,11 +110,10 @@ def main():
                 cc[:steps] = cmd2[:steps]
             else:
                 oo[:steps, s] = o2[:steps, s]
-            row[f"with_{there}s"][name], _ = error(oo, cc, label)
-        oo, cc = o2.copy(), cmd2.copy()
-        row[f"with_{there}s"]["all"], _ = error(oo, cc, label)
+            row["swapped"][name], _ = error(oo, cc, label)
+        row["swapped"]["all"], _ = error(o2, cmd2, label)
         report["engines"][here] = row
-        # Where the segment itself parts: mean |difference| per window, raw units.
+    # Where each segment itself parts: mean |difference| per window, raw units.
     diff = {}
     for name, s in segs:
         d = np.abs(traces["rapier"][0][:steps, s] - traces["mujoco"][0][:steps, s]).mean(axis=1)
@@ -137,10 +139,8 @@ def main():
         row["max_abs_diff_teacher_actions"] = float(np.abs(traces["rapier"][2][k]
                                                            - traces["mujoco"][2][k]).max())
         for engine in ("rapier", "mujoco"):
-            o, cmd, label, own = traces[engine]
-            t, y = label[k], own[k]
-            both = ((t >= m) & (y >= m)) | ((t <= -m) & (y <= -m))
-            row[f"error_{engine}"] = float((np.where(both, 0.0, y - np.clip(t, -m, m)) ** 2).mean())
+            _, _, label, own = traces[engine]
+            row[f"error_{engine}"] = float(sq_err(own[k], label[k]).mean())
         first.append(row)
     report["first_steps"] = first
     if a.json:
@@ -152,9 +152,8 @@ def main():
         print(f"{here} (student output recomputed from the trace: max abs diff "
               f"{row['recomputed_max_abs_diff']:.2e})")
         print(f"  own inputs{'':28s}" + " ".join(f"{v:8.3f}" for v in row["own_inputs"]))
-        for k, (name, v) in enumerate(next(v for k, v in row.items() if k.startswith("with_")).items()):
-            other = "mujoco" if here == "rapier" else "rapier"
-            print(f"  {name + ' from ' + other:38s}" + " ".join(f"{x:8.3f}" for x in v))
+        for name, v in row["swapped"].items():
+            print(f"  {name + ' from ' + row['swapped_from']:38s}" + " ".join(f"{x:8.3f}" for x in v))
     print("mean |rapier - mujoco| per window, raw units")
     for name, v in diff.items():
         print(f"  {name:38s}" + " ".join(f"{x:8.3f}" for x in v))

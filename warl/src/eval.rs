@@ -825,11 +825,9 @@ fn episodes(
             _ => own,
         };
         if let (Some(t), true) = (trace.as_mut(), tracing) {
-            let nj = env.num_joints();
-            let mut row = trace_step(env, &actions[..ad]);
-            row.joint_actions = own[..nj].to_vec();
+            let mut row = trace_step(env, &actions[..ad], own);
             if let Some(s) = shadow.as_ref() {
-                row.teacher_actions = s.teacher[..nj].to_vec();
+                row.teacher_actions = s.teacher[..env.num_joints()].to_vec();
             }
             row.command = command;
             t.push(row);
@@ -886,8 +884,9 @@ fn save_wrench(a: &PolicyArgs, reports: &[EpisodeReport], path: &Path) -> Result
     Ok(())
 }
 
-/// Robot 0's step about to be taken with `action` (its row of the action batch).
-fn trace_step(env: &VecEnv, action: &[f32]) -> TraceStep {
+/// Robot 0's step about to be taken with `action` (its row of the action batch); `own`: the
+/// evaluated policy's actions (the same unless its teacher acts).
+fn trace_step(env: &VecEnv, action: &[f32], own: &[f32]) -> TraceStep {
     let spec = &env.spec;
     let e = &env.envs()[0];
     let nj = env.num_joints();
@@ -903,7 +902,7 @@ fn trace_step(env: &VecEnv, action: &[f32]) -> TraceStep {
         step,
         time_s: step as f32 * spec.cfg.sim.policy_dt(),
         joint_targets: q_ref,
-        joint_actions: action[..nj].to_vec(),
+        joint_actions: own[..nj].to_vec(),
         teacher_actions: Vec::new(),
         command: Vec::new(),
         force_n: [w[0], w[1], w[2]],

@@ -70,11 +70,7 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
 
     let r = distill(&["--iterations", "6"]);
     assert!(r.status.success(), "distill failed:\n{}", r.stderr);
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(out.join("distill.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = read_jsonl(&out.join("distill.jsonl"));
     assert_eq!(lines.len(), 6);
     let loss = |i: usize| lines[i]["loss_new"].as_f64().unwrap();
     eprintln!(
@@ -182,11 +178,7 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         "eval --trace of the student:\n{}",
         r.stderr
     );
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = read_jsonl(&trace);
     assert!(
         !lines.is_empty() && lines.len() <= 200,
         "{} lines",
@@ -216,11 +208,7 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         "eval --trace --teacher-acts:\n{}",
         r.stderr
     );
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = read_jsonl(&trace);
     let floats = |v: &serde_json::Value| -> Vec<f64> {
         v.as_array()
             .unwrap()
@@ -254,11 +242,7 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     };
     let r = distill_to(&more, &["--init", &student, "--iterations", "2"]);
     assert!(r.status.success(), "distill --init:\n{}", r.stderr);
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(more.join("distill.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let lines = read_jsonl(&more.join("distill.jsonl"));
     let its: Vec<u64> = lines
         .iter()
         .map(|l| l["iteration"].as_u64().unwrap())

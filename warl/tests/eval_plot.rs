@@ -170,11 +170,7 @@ fn train_then_eval_and_plot() {
     let r = eval_with(&dir, &["--alpha", "0.5"]);
     let untraced: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
     assert_eq!(traced, untraced, "tracing changes nothing the eval reports");
-    let steps: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    let steps = read_jsonl(&trace);
     // One line per policy step of the episode: 200 at 50 Hz unless it ended early.
     assert!(
         !steps.is_empty() && steps.len() <= 200,

@@ -279,6 +279,15 @@ pub fn metrics(run_dir: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Every line of a JSON-lines file (distill.jsonl, an eval trace).
+pub fn read_jsonl(p: &Path) -> Vec<serde_json::Value> {
+    fs::read_to_string(p)
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{}: {l}: {e}", p.display())))
+        .collect()
+}
+
 pub fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_slice(&fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
         .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
