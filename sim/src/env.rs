@@ -208,9 +208,9 @@ pub struct Env {
     last_wrench: Wrench,
     /// This episode's draw of `sim.randomization` (nominal when it is off).
     physics: EpisodePhysics,
-    /// The first episode after a staggered start is shorter than the others: it is not
-    /// reported (its outcome says nothing about the policy).
-    warmup: bool,
+    /// Policy steps left in the burn-in after a staggered start: an episode that ends inside
+    /// it is not reported (see [`Env::stagger`]).
+    burn_in: u32,
     /// Time spent in [`Env::simulate`] and in the rest of [`Env::step`] (when stepped by a
     /// [`VecEnv`]) since the last [`VecEnv::take_times`] (telemetry: where a collection's
     /// time goes).
@@ -260,7 +260,7 @@ impl Env {
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
             physics: EpisodePhysics::NOMINAL,
-            warmup: false,
+            burn_in: 0,
             physics_time: Duration::ZERO,
             task_time: Duration::ZERO,
         };
@@ -320,10 +320,16 @@ impl Env {
     }
 
     /// Starts the episode clock at a random step so that a batch of envs does not time out
-    /// in lock-step (legged_gym's `init_at_random_ep_len`); that first episode is unreported.
+    /// in lock-step (legged_gym's `init_at_random_ep_len`), and opens a burn-in of one episode
+    /// length in which no episode is reported. The first, shortened episode says nothing about
+    /// the policy; and in that window only episodes shorter than the burn-in can end, i.e.
+    /// early failures, so reporting them would read the success rate as ~0 for one episode
+    /// length after every actor (re)start (IslandTraverse's resume at 1470: zeta 0.87 -> 0.45
+    /// in five iterations, and a failed ramp gate). From the burn-in's end on, the reports at
+    /// each step come from starts spread evenly over the past episode length, as in steady state.
     pub fn stagger(&mut self, spec: &EnvSpec) {
         self.t = self.rng.random_range(0..spec.episode_steps);
-        self.warmup = self.t > 0;
+        self.burn_in = spec.episode_steps;
     }
 
     pub fn target(&self) -> &Target {
@@ -436,6 +442,7 @@ impl Env {
         self.q_ref.clear();
         self.q_ref.extend_from_slice(q_ref);
         self.t += 1;
+        self.burn_in = self.burn_in.saturating_sub(1);
     }
 
     pub fn observe(&self, spec: &EnvSpec, out: &mut [f32]) {
@@ -557,7 +564,7 @@ impl Env {
         let success = end.failure.is_none();
         let non_finite = end.failure == Some(Failure::NonFinite);
         let terminated = non_finite || end.failure == Some(Failure::Fell);
-        if std::mem::take(&mut self.warmup) {
+        if self.burn_in > 0 {
             self.wrench_log.clear();
             return None;
         }

@@ -97,6 +97,55 @@ fn staggered_starts_spread_time_outs_and_skip_the_partial_first_episode() {
 }
 
 #[test]
+fn no_episode_that_ends_within_one_episode_length_of_a_stagger_is_reported() {
+    // Inside that window only early failures can end; reporting them would read the success
+    // rate as ~0 after every actor restart.
+    let mut c = EnvConfig::load("go2", "reach").unwrap();
+    c.task.episode_s = 0.4; // 20 policy steps
+    let mut env = VecEnv::new(c, 16, 1, 0, false).unwrap();
+    env.stagger_episodes();
+    let j = env
+        .envs()
+        .iter()
+        .position(|e| e.episode_step() >= 10)
+        .expect("some env starts its clock in the second half");
+    let a = vec![0.0; 16 * env.action_dim()];
+    let step = |env: &mut VecEnv| {
+        let out = env.step(&a).unwrap();
+        let mine: Vec<_> = out
+            .episodes
+            .iter()
+            .filter(|e| e.env == j as u32)
+            .cloned()
+            .collect();
+        (mine, out.non_finite_resets)
+    };
+    for _ in 0..12 {
+        step(&mut env); // env j's shortened first episode ends within these
+    }
+    assert!(
+        env.envs()[j].episode_step() < 12,
+        "env j is in its second episode"
+    );
+    // Its second episode fails at age 13 < 20: not reported.
+    env.envs_mut()[j].corrupt_state();
+    let (mine, resets) = step(&mut env);
+    assert_eq!(resets, 1);
+    assert!(
+        mine.is_empty(),
+        "a failure inside the burn-in was reported: {mine:?}"
+    );
+    for _ in 0..10 {
+        step(&mut env);
+    }
+    // Age 24: the same failure is reported now.
+    env.envs_mut()[j].corrupt_state();
+    let (mine, _) = step(&mut env);
+    assert_eq!(mine.len(), 1);
+    assert!(mine[0].non_finite && !mine[0].success);
+}
+
+#[test]
 fn non_finite_state_is_caught_and_reset_without_poisoning_the_batch() {
     let c = EnvConfig::load("go2", "reach").unwrap();
     let mut env = VecEnv::new(c, 4, 2, 0, false).unwrap();
