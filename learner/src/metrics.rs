@@ -37,6 +37,8 @@ pub struct IterationMetrics {
     pub episodes: u64,
     pub mean_reward: f32,
     pub mean_episode_return: f32,
+    /// Over the `episodes` that ended this iteration; 0 when none did (the first iterations
+    /// of a run or a resume, while the actors' burn-in reports nothing: read `episodes`).
     pub success_rate: f32,
     pub alpha: f32,
     pub phase: String,

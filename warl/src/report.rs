@@ -77,10 +77,6 @@ fn plot_compare(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
         let m = read_metrics(dir)?;
         anyhow::ensure!(!m.is_empty(), "{}: no iterations recorded", dir.display());
         let it: Vec<f64> = m.iter().map(|x| x.iteration as f64).collect();
-        let succ = trailing_mean(
-            &m.iter().map(|x| x.success_rate as f64).collect::<Vec<_>>(),
-            20,
-        );
         let ret: Vec<f64> = m.iter().map(|x| x.mean_episode_return as f64).collect();
         let ret = trailing_mean(&ret, 20);
         let top = ret.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-9);
@@ -97,7 +93,7 @@ fn plot_compare(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
             vec![
                 Series {
                     label: "success rate (20-it mean)".into(),
-                    points: pts(&succ),
+                    points: smoothed_success(&m, 20),
                 },
                 Series {
                     label: format!("episode return / {top:.2}"),
@@ -167,7 +163,15 @@ pub fn plot(a: PlotArgs) -> Result<()> {
                 "iteration",
                 "",
                 vec![
-                    s("success rate", &|x| x.success_rate as f64),
+                    // An iteration in which no episode ended (an actor's burn-in) has no rate.
+                    Series {
+                        label: "success rate".into(),
+                        points: m
+                            .iter()
+                            .filter(|x| x.episodes > 0)
+                            .map(|x| (x.iteration as f64, x.success_rate as f64))
+                            .collect(),
+                    },
                     s("alpha", &|x| x.alpha as f64),
                     s("zeta", &|x| x.zeta as f64),
                 ],
