@@ -63,12 +63,18 @@ fn episodes_time_out_and_reset() {
     }
 }
 
-#[test]
-fn staggered_starts_spread_time_outs_and_skip_the_partial_first_episode() {
+/// `n` robots on reach with 20-step episodes, their clocks staggered.
+fn staggered_reach(n: usize) -> VecEnv {
     let mut c = EnvConfig::load("go2", "reach").unwrap();
     c.task.episode_s = 0.4; // 20 policy steps
-    let mut env = VecEnv::new(c, 16, 1, 0, false).unwrap();
+    let mut env = VecEnv::new(c, n, 1, 0, false).unwrap();
     env.stagger_episodes();
+    env
+}
+
+#[test]
+fn staggered_starts_spread_time_outs_and_skip_the_partial_first_episode() {
+    let mut env = staggered_reach(16);
     let starts: Vec<u32> = env.envs().iter().map(|e| e.episode_step()).collect();
     assert!(
         starts
@@ -100,10 +106,7 @@ fn staggered_starts_spread_time_outs_and_skip_the_partial_first_episode() {
 fn no_episode_that_ends_within_one_episode_length_of_a_stagger_is_reported() {
     // Inside that window only early failures can end; reporting them would read the success
     // rate as ~0 after every actor restart.
-    let mut c = EnvConfig::load("go2", "reach").unwrap();
-    c.task.episode_s = 0.4; // 20 policy steps
-    let mut env = VecEnv::new(c, 16, 1, 0, false).unwrap();
-    env.stagger_episodes();
+    let mut env = staggered_reach(16);
     let j = env
         .envs()
         .iter()
