@@ -28,7 +28,7 @@ import time
 
 import zenoh
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 PHASES = {"joint_wrench", "adaptation", "done"}
 
 
@@ -93,7 +93,8 @@ LEARNER_STATS = {
     "iteration": (_int, "u64"),
     "policy_version": (_int, "u64"),
     "mean_reward": (_num, "finite f32"),
-    "success_rate": (_in(0.0, 1.0), "f32 in [0,1]"),
+    "episodes": (_int, "u64"),
+    "success_rate": (lambda v: v is None or _in(0.0, 1.0)(v), "f32 in [0,1], or null when no episode ended"),
     "alpha": (_in(0.0, 1.0), "f32 in [0,1]"),
     "phase": (lambda v: v in PHASES, "one of " + "|".join(sorted(PHASES))),
     "policy_loss": (_num, "finite f32"),
@@ -156,7 +157,7 @@ def summary(topic, m):
         return (f"version={m['version']} len={len(m['steps'])} peak_force={force:.1f}N "
                 f"peak_torque={torque:.1f}Nm alpha={m['alpha']:.3f} replay_scale={m['replay_scale']:.3f}")
     return (f"iteration={m['iteration']} reward={m['mean_reward']:.3f} "
-            f"success={m['success_rate']:.2f} alpha={m['alpha']:.3f} phase={m['phase']} "
+            f"success={'-' if m['success_rate'] is None else format(m['success_rate'], '.2f')} alpha={m['alpha']:.3f} phase={m['phase']} "
             f"steps/s={m['collect_steps_per_s']:.0f} actors={','.join(m['live_actors'])}")
 
 

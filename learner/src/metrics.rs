@@ -36,10 +36,12 @@ pub struct IterationMetrics {
     pub env_steps: u64,
     pub episodes: u64,
     pub mean_reward: f32,
-    pub mean_episode_return: f32,
-    /// Over the `episodes` that ended this iteration; 0 when none did (the first iterations
-    /// of a run or a resume, while the actors' burn-in reports nothing: read `episodes`).
-    pub success_rate: f32,
+    /// Mean return of the `episodes` that ended this iteration; null when none did.
+    pub mean_episode_return: Option<f32>,
+    /// Over the `episodes` that ended this iteration; null when none did (the first iterations
+    /// of a run or a resume, while the actors' burn-in reports nothing). Older records
+    /// hold 0 there: [`IterationMetrics::normalize_legacy`] reads them as null.
+    pub success_rate: Option<f32>,
     pub alpha: f32,
     pub phase: String,
     pub cycle: u32,
@@ -153,16 +155,8 @@ impl IterationMetrics {
             env_steps,
             episodes: eps,
             mean_reward: (rew / env_steps as f64) as f32,
-            mean_episode_return: if eps > 0 {
-                (ret / eps as f64) as f32
-            } else {
-                0.0
-            },
-            success_rate: if eps > 0 {
-                succ as f32 / eps as f32
-            } else {
-                0.0
-            },
+            mean_episode_return: (eps > 0).then(|| (ret / eps as f64) as f32),
+            success_rate: (eps > 0).then(|| succ as f32 / eps as f32),
             alpha: cs.map_or(if x.wrench_dim > 0 { 1.0 } else { 0.0 }, |c| c.alpha),
             phase: cs.map_or(Phase::JointWrench, |c| c.phase).as_str().into(),
             cycle: cs.map_or(0, |c| c.cycle),
@@ -196,6 +190,16 @@ impl IterationMetrics {
         }
     }
 
+    /// Records from before these fields were optional hold 0 as the success rate and mean
+    /// return of an iteration in which no episode ended; this reads them as null, as newer
+    /// records write them.
+    pub fn normalize_legacy(&mut self) {
+        if self.episodes == 0 {
+            self.success_rate = None;
+            self.mean_episode_return = None;
+        }
+    }
+
     /// The telemetry message of this iteration (`warl/<run>/learner/stats`).
     pub fn learner_stats(&self, run: &str, phase: Phase, live_actors: Vec<String>) -> LearnerStats {
         LearnerStats {
@@ -203,6 +207,7 @@ impl IterationMetrics {
             iteration: self.iteration,
             policy_version: self.iteration,
             mean_reward: self.mean_reward,
+            episodes: self.episodes,
             success_rate: self.success_rate,
             alpha: self.alpha,
             phase,

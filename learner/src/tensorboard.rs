@@ -113,8 +113,6 @@ pub fn encode_record(data: &[u8]) -> Vec<u8> {
 pub fn scalars_of(m: &IterationMetrics) -> Vec<(String, f32)> {
     let mut s: Vec<(String, f32)> = vec![
         ("Train/mean_reward".into(), m.mean_reward),
-        ("Train/mean_episode_return".into(), m.mean_episode_return),
-        ("Train/success_rate".into(), m.success_rate),
         ("Curriculum/alpha".into(), m.alpha),
         ("Curriculum/zeta".into(), m.zeta),
         ("Curriculum/cycle".into(), m.cycle as f32),
@@ -138,6 +136,14 @@ pub fn scalars_of(m: &IterationMetrics) -> Vec<(String, f32)> {
         ("Perf/policy_lag_max".into(), m.policy_lag_max as f32),
         ("Perf/dropped_batches".into(), m.dropped_batches as f32),
     ];
+    // An iteration in which no episode ended has no return or success rate: no scalar, as
+    // rsl_rl logs episode means only when there are episodes.
+    if let Some(v) = m.mean_episode_return {
+        s.push(("Train/mean_episode_return".into(), v));
+    }
+    if let Some(v) = m.success_rate {
+        s.push(("Train/success_rate".into(), v));
+    }
     for (name, v) in &m.reward_terms {
         s.push((format!("Episode/rew_{name}"), *v));
     }
@@ -245,7 +251,8 @@ mod tests {
             iteration: 3,
             episodes: 2,
             mean_reward: 0.5,
-            success_rate: 0.25,
+            mean_episode_return: Some(1.5),
+            success_rate: Some(0.25),
             alpha: 0.8,
             cycle: 1,
             zeta: 0.4,
@@ -269,5 +276,23 @@ mod tests {
         }
         let tag: &[u8] = b"Episode/rew_collision";
         assert!(records[1].windows(tag.len()).any(|s| s == tag));
+    }
+
+    #[test]
+    fn an_iteration_without_episodes_has_no_success_or_return_scalar() {
+        let tags = |m: &IterationMetrics| -> Vec<String> {
+            scalars_of(m).into_iter().map(|(t, _)| t).collect()
+        };
+        let none = IterationMetrics::default();
+        assert!(!tags(&none).iter().any(|t| t.starts_with("Train/success")));
+        assert!(!tags(&none).iter().any(|t| t.contains("episode_return")));
+        let some = IterationMetrics {
+            episodes: 4,
+            success_rate: Some(0.0),
+            mean_episode_return: Some(-1.0),
+            ..Default::default()
+        };
+        assert!(tags(&some).contains(&"Train/success_rate".to_string()));
+        assert!(tags(&some).contains(&"Train/mean_episode_return".to_string()));
     }
 }

@@ -37,5 +37,6 @@ pub use wrench::{SavedWrench, SavedWrenchJson};
 
 /// Version of the wire format; carried by every message and checked on decode.
 /// 2: rollout batches carry the behaviour means (`joint_mean`, `wrench_mean`) and the
-/// actor's [`CollectTimes`].
-pub const PROTOCOL_VERSION: u16 = 2;
+/// actor's [`CollectTimes`]. 3: [`LearnerStats`] carries `episodes`, and its `success_rate` is
+/// null when none ended.
+pub const PROTOCOL_VERSION: u16 = 3;

@@ -15,10 +15,13 @@ pub struct LearnerStats {
     pub run: String,
     pub iteration: u64,
     pub policy_version: u64,
-    /// Mean episode return over the iteration (0 when no episode finished).
+    /// Mean reward per env step over the iteration.
     pub mean_reward: f32,
-    /// In [0, 1].
-    pub success_rate: f32,
+    /// Episodes that ended in the iteration.
+    pub episodes: u64,
+    /// Over those `episodes`, in [0, 1]; null when none ended (an actor's burn-in after a
+    /// start), so that a consumer never reads "no episodes" as "all failed".
+    pub success_rate: Option<f32>,
     /// In [0, 1].
     pub alpha: f32,
     pub phase: Phase,
@@ -49,7 +52,22 @@ impl LearnerStats {
     /// Checks id, ranges and finiteness.
     pub fn validate(&self) -> Result<(), ProtoError> {
         validate_id("run", &self.run)?;
-        in_range("success_rate", self.success_rate as f64, 0.0, 1.0)?;
+        match (self.success_rate, self.episodes) {
+            (Some(r), 1..) => in_range("success_rate", r as f64, 0.0, 1.0)?,
+            (None, 0) => {}
+            (Some(_), 0) => {
+                return Err(ProtoError::invalid(
+                    "success_rate",
+                    "a rate over 0 episodes (must be null)",
+                ))
+            }
+            (None, _) => {
+                return Err(ProtoError::invalid(
+                    "success_rate",
+                    "null although episodes ended",
+                ))
+            }
+        }
         in_range("alpha", self.alpha as f64, 0.0, 1.0)?;
         for (field, v) in [
             ("mean_reward", self.mean_reward as f64),

@@ -582,7 +582,7 @@ fn curriculum_state_json() {
     let s = state();
     let json = s.to_json().unwrap();
     assert!(json.contains("\"phase\":\"adaptation\""), "{json}");
-    assert!(json.contains("\"protocol_version\":2"), "{json}");
+    assert!(json.contains("\"protocol_version\":3"), "{json}");
     assert_eq!(CurriculumState::from_json(&json).unwrap(), s);
     let mut bad = state();
     bad.alpha = 1.5;
@@ -595,12 +595,12 @@ fn curriculum_state_json() {
     assert!(bad.to_json().is_err());
     let wrong_alpha = json.replace("\"alpha\":0.64", "\"alpha\":-0.1");
     assert!(CurriculumState::from_json(&wrong_alpha).is_err());
-    let wrong_version = json.replace("\"protocol_version\":2", "\"protocol_version\":3");
+    let wrong_version = json.replace("\"protocol_version\":3", "\"protocol_version\":4");
     assert!(matches!(
         CurriculumState::from_json(&wrong_version),
-        Err(ProtoError::Version { got: 3, .. })
+        Err(ProtoError::Version { got: 4, .. })
     ));
-    let no_version = json.replace("\"protocol_version\":2,", "");
+    let no_version = json.replace("\"protocol_version\":3,", "");
     assert!(CurriculumState::from_json(&no_version).is_err());
     assert!(CurriculumState::from_json(json.replace("adaptation", "bogus")).is_err());
     let mut bad = state();
@@ -628,7 +628,8 @@ fn learner_stats_json() {
         iteration: 10,
         policy_version: 10,
         mean_reward: 3.5,
-        success_rate: 0.25,
+        episodes: 40,
+        success_rate: Some(0.25),
         alpha: 1.0,
         phase: Phase::JointWrench,
         policy_loss: -0.01,
@@ -656,8 +657,25 @@ fn learner_stats_json() {
         Err(ProtoError::NonFinite { field: "kl", .. })
     ));
     let mut bad = s.clone();
-    bad.success_rate = 2.0;
+    bad.success_rate = Some(2.0);
     assert!(bad.to_json().is_err());
+    // No episode ended: the rate is null, not 0; a rate over none, or none over some, is refused.
+    let mut none = s.clone();
+    (none.episodes, none.success_rate) = (0, None);
+    let json = none.to_json().unwrap();
+    assert!(json.contains("\"success_rate\":null"), "{json}");
+    assert_eq!(LearnerStats::from_json(json.as_bytes()).unwrap(), none);
+    for (episodes, rate) in [(0, Some(0.0)), (3, None)] {
+        let mut bad = s.clone();
+        (bad.episodes, bad.success_rate) = (episodes, rate);
+        assert!(matches!(
+            bad.to_json(),
+            Err(ProtoError::Invalid {
+                field: "success_rate",
+                ..
+            })
+        ));
+    }
     let huge = vec![b' '; MAX_JSON_BYTES + 1];
     assert!(matches!(
         LearnerStats::from_json(&huge),
@@ -678,7 +696,7 @@ fn saved_wrench_json_round_trip_and_checks() {
         ],
     };
     let json = w.to_json().unwrap();
-    assert!(json.contains("\"protocol_version\":2"), "{json}");
+    assert!(json.contains("\"protocol_version\":3"), "{json}");
     assert!(
         json.contains("\"steps\":[[3.0,0.0,4.0,0.0,1.0,0.0],"),
         "{json}"
@@ -701,7 +719,7 @@ fn saved_wrench_json_round_trip_and_checks() {
         json.replace("\"version\":7", "\"version\":-1"),
         json.replace("\"run\":\"run1\"", "\"run\":\"a/b\""),
         json.replace("[0.0,0.0,-12.0,2.0,0.0,0.0]", "[0.0,0.0,-12.0]"),
-        json.replace("\"protocol_version\":2", "\"protocol_version\":1"),
+        json.replace("\"protocol_version\":3", "\"protocol_version\":1"),
         "{}".to_string(),
         "not json".to_string(),
     ] {

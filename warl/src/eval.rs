@@ -144,6 +144,21 @@ struct Imitation {
     acting: &'static str,
 }
 
+/// A policy's observation and joint counts against the env it is to act in (the run's
+/// task and robot, or a student's).
+fn fits_env(model: &ActorCritic, env: &VecEnv) -> Result<()> {
+    let d = model.dims();
+    anyhow::ensure!(
+        d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
+        "the policy expects obs {} / joints {}, this task and robot give {} / {}",
+        d.obs_dim,
+        d.num_joints,
+        env.obs_dim(),
+        env.num_joints()
+    );
+    Ok(())
+}
+
 /// The teacher run beside a student (`--teacher`), with its running sums.
 struct Shadow {
     model: ActorCritic,
@@ -168,16 +183,7 @@ impl Shadow {
             path.display()
         );
         let (model, norm, _) = crate::load::policy(path, "--teacher")?;
-        let d = model.dims();
-        anyhow::ensure!(
-            d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
-            "--teacher: {} expects obs {} / joints {}, the student's task has {} / {}",
-            path.display(),
-            d.obs_dim,
-            d.num_joints,
-            env.obs_dim(),
-            env.num_joints()
-        );
+        fits_env(&model, env).with_context(|| format!("--teacher {}", path.display()))?;
         Ok(Self {
             model,
             norm,
@@ -594,17 +600,14 @@ impl Driver {
             a.alpha
         );
         let mut env = VecEnv::new(cfg, n, threads, a.seed, has_wrench)?;
-        let d = model.dims();
-        anyhow::ensure!(
-            d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
-            "checkpoint expects obs {} / joints {}, task `{}` on `{}` has {} / {}",
-            d.obs_dim,
-            d.num_joints,
-            a.task,
-            a.robot,
-            env.obs_dim(),
-            env.num_joints()
-        );
+        fits_env(&model, &env).with_context(|| {
+            format!(
+                "--checkpoint {} on task `{}`, robot `{}`",
+                a.checkpoint.display(),
+                a.task,
+                a.robot
+            )
+        })?;
         let source = match a.replay {
             Some(k) => {
                 anyhow::ensure!(

@@ -41,8 +41,11 @@ pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        match serde_json::from_str(line) {
-            Ok(m) => out.push(m),
+        match serde_json::from_str::<IterationMetrics>(line) {
+            Ok(mut m) => {
+                m.normalize_legacy();
+                out.push(m)
+            }
             // A line cut short by a kill (the learner ends it on restart): skipped, said.
             Err(e) if e.is_eof() => {
                 tracing::warn!(line = i + 1, path = %p.display(), "skipped a torn metrics line")
@@ -76,8 +79,11 @@ fn plot_compare(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
     for dir in dirs {
         let m = read_metrics(dir)?;
         anyhow::ensure!(!m.is_empty(), "{}: no iterations recorded", dir.display());
-        let it: Vec<f64> = m.iter().map(|x| x.iteration as f64).collect();
-        let ret: Vec<f64> = m.iter().map(|x| x.mean_episode_return as f64).collect();
+        // Iterations in which no episode ended have no return: left out of the mean.
+        let (it, ret): (Vec<f64>, Vec<f64>) = m
+            .iter()
+            .filter_map(|x| Some((x.iteration as f64, x.mean_episode_return? as f64)))
+            .unzip();
         let ret = trailing_mean(&ret, 20);
         let top = ret.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-9);
         let pts = |v: &[f64]| it.iter().copied().zip(v.iter().copied()).collect();
@@ -168,8 +174,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
                         label: "success rate".into(),
                         points: m
                             .iter()
-                            .filter(|x| x.episodes > 0)
-                            .map(|x| (x.iteration as f64, x.success_rate as f64))
+                            .filter_map(|x| Some((x.iteration as f64, x.success_rate? as f64)))
                             .collect(),
                     },
                     s("alpha", &|x| x.alpha as f64),
@@ -501,14 +506,14 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
         p.replay_feedback_end = x.replay_feedback;
         p.collect_time_s += x.collect_time_s;
         p.learn_time_s += x.learn_time_s;
-        succ.push((x.success_rate as f64, x.episodes));
+        succ.push((x.success_rate.unwrap_or(0.0) as f64, x.episodes));
     }
     if let Some(p) = phases.last_mut() {
         p.success_rate = weighted(&succ);
     }
     let tail: Vec<(f64, u64)> = m[m.len().saturating_sub(window)..]
         .iter()
-        .map(|x| (x.success_rate as f64, x.episodes))
+        .map(|x| (x.success_rate.unwrap_or(0.0) as f64, x.episodes))
         .collect();
     let last = m.last();
     RunSummary {
@@ -621,11 +626,11 @@ fn smoothed_success(m: &[IterationMetrics], window: usize) -> Vec<(f64, f64)> {
     let mut out = Vec::with_capacity(m.len());
     let (mut succ, mut eps) = (0.0f64, 0.0f64);
     for (i, x) in m.iter().enumerate() {
-        succ += x.success_rate as f64 * x.episodes as f64;
+        succ += x.success_rate.unwrap_or(0.0) as f64 * x.episodes as f64;
         eps += x.episodes as f64;
         if i >= window {
             let old = &m[i - window];
-            succ -= old.success_rate as f64 * old.episodes as f64;
+            succ -= old.success_rate.unwrap_or(0.0) as f64 * old.episodes as f64;
             eps -= old.episodes as f64;
         }
         if eps > 0.0 {
@@ -643,9 +648,36 @@ mod tests {
         IterationMetrics {
             iteration,
             episodes,
-            success_rate,
+            success_rate: (episodes > 0).then_some(success_rate),
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn no_episodes_reads_as_no_success_rate_in_old_and_new_records() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut new = serde_json::to_value(it(1, 0, 0.0)).unwrap();
+        assert!(new["success_rate"].is_null() && new["mean_episode_return"].is_null());
+        let mut old = new.clone();
+        old["success_rate"] = 0.0.into();
+        old["mean_episode_return"] = 0.0.into();
+        new["iteration"] = 2.into();
+        let mut with = serde_json::to_value(it(3, 5, 0.0)).unwrap();
+        with["mean_episode_return"] = (-2.0).into();
+        std::fs::write(
+            dir.path().join("metrics.jsonl"),
+            format!("{old}\n{new}\n{with}\n"),
+        )
+        .unwrap();
+        let m = read_metrics(dir.path()).unwrap();
+        let got: Vec<_> = m
+            .iter()
+            .map(|x| (x.iteration, x.success_rate, x.mean_episode_return))
+            .collect();
+        assert_eq!(
+            got,
+            [(1, None, None), (2, None, None), (3, Some(0.0), Some(-2.0))]
+        );
     }
 
     #[test]

@@ -102,12 +102,13 @@ fn progress(enabled: bool, total: u64, start: u64) -> ProgressBar {
 /// The progress bar's message, as rsl_rl's console log: where an iteration's time went.
 fn progress_message(m: &warl_learner::metrics::IterationMetrics) -> String {
     format!(
-        "{:.0} steps/s (collect {:.2} s, learn {:.2} s) | reward {:.3} | success {:.2} | alpha {:.3} | {}",
+        "{:.0} steps/s (collect {:.2} s, learn {:.2} s) | reward {:.3} | success {} | alpha {:.3} | {}",
         m.env_steps as f64 / (m.collect_time_s + m.learn_time_s).max(1e-9),
         m.collect_time_s,
         m.learn_time_s,
         m.mean_reward,
-        m.success_rate,
+        m.success_rate
+            .map_or_else(|| "-".to_string(), |s| format!("{s:.2}")),
         m.alpha,
         m.phase
     )
@@ -264,7 +265,7 @@ pub async fn learner(a: LearnerArgs) -> Result<()> {
             info!(
                 iteration = m.iteration,
                 reward = m.mean_reward,
-                success = m.success_rate,
+                success = ?m.success_rate,
                 alpha = m.alpha,
                 phase = %m.phase,
                 actors = ?m.actors,
