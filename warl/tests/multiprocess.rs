@@ -396,6 +396,19 @@ fn an_actor_sending_absurd_rollouts_is_quarantined_and_the_run_goes_on() {
     let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
     let mut learner = r.spawn("learner", "learner", &[]);
     let mut good = r.spawn("actor-good", "actor", &["--id", "actor-good"]);
+    // The bad host joins a run the good one already feeds: were its batch the only one of a
+    // version (the good actor still starting, on a loaded machine), the failure would have no
+    // healthy batch to tell it apart from the model's, and three of those stop the run by design.
+    wait_for(
+        "a first iteration from the good actor",
+        Duration::from_secs(90),
+        &mut [&mut router, &mut learner, &mut curriculum, &mut good],
+        || {
+            r.metrics()
+                .iter()
+                .any(|m| actors_of(m).contains(&"actor-good".to_string()))
+        },
+    );
     // Finite rewards of 1e30: every decoder accepts them, the update overflows on them.
     let mut bad = r.spawn(
         "actor-bad",
