@@ -190,6 +190,13 @@ impl IterationMetrics {
         }
     }
 
+    /// The iteration's successful episodes, `success_rate x episodes` (0 when none ended):
+    /// what an episode-weighted success rate over several iterations sums.
+    pub fn successes(&self) -> f64 {
+        self.success_rate
+            .map_or(0.0, |r| r as f64 * self.episodes as f64)
+    }
+
     /// Records from before these fields were optional hold 0 as the success rate and mean
     /// return of an iteration in which no episode ended; this reads them as null, as newer
     /// records write them.

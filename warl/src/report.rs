@@ -506,14 +506,14 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
         p.replay_feedback_end = x.replay_feedback;
         p.collect_time_s += x.collect_time_s;
         p.learn_time_s += x.learn_time_s;
-        succ.push((x.success_rate.unwrap_or(0.0) as f64, x.episodes));
+        succ.push((x.successes(), x.episodes));
     }
     if let Some(p) = phases.last_mut() {
         p.success_rate = weighted(&succ);
     }
     let tail: Vec<(f64, u64)> = m[m.len().saturating_sub(window)..]
         .iter()
-        .map(|x| (x.success_rate.unwrap_or(0.0) as f64, x.episodes))
+        .map(|x| (x.successes(), x.episodes))
         .collect();
     let last = m.last();
     RunSummary {
@@ -532,10 +532,10 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
     }
 }
 
-/// Success rate over (rate, episodes) pairs, weighted by episodes.
+/// Success rate over (successes, episodes) pairs: their sums' ratio (None: no episode).
 fn weighted(v: &[(f64, u64)]) -> Option<f64> {
     let eps: u64 = v.iter().map(|(_, e)| e).sum();
-    (eps > 0).then(|| v.iter().map(|(r, e)| r * *e as f64).sum::<f64>() / eps as f64)
+    (eps > 0).then(|| v.iter().map(|(s, _)| s).sum::<f64>() / eps as f64)
 }
 
 #[derive(Args)]
@@ -626,11 +626,11 @@ fn smoothed_success(m: &[IterationMetrics], window: usize) -> Vec<(f64, f64)> {
     let mut out = Vec::with_capacity(m.len());
     let (mut succ, mut eps) = (0.0f64, 0.0f64);
     for (i, x) in m.iter().enumerate() {
-        succ += x.success_rate.unwrap_or(0.0) as f64 * x.episodes as f64;
+        succ += x.successes();
         eps += x.episodes as f64;
         if i >= window {
             let old = &m[i - window];
-            succ -= old.success_rate.unwrap_or(0.0) as f64 * old.episodes as f64;
+            succ -= old.successes();
             eps -= old.episodes as f64;
         }
         if eps > 0.0 {
