@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # sim2sim in CI: MuJoCo from PyPI (pinned, target/sim2sim-venv) must (1) give base heights within
 # 5 cm of rapier's over 1 s of the open-loop scripts of `warl scene --open-loop` (the settled
-# stand and a crouch-and-jump) on HurdleJump and LedgeJump, and (2) run the exported committed
+# stand and a crouch-and-jump) on HurdleJump and LedgeJump (Go2) and HurdleJump (KLEIYN), and (2) run the exported committed
 # HurdleJump student for 20 episodes beside its teacher and report them, and (3) act like rapier's on a teacher's
-# first step, fed the o_priv it builds. Success in MuJoCo is not asserted here
+# first step, fed the o_priv it builds, and (5) feed a student the measured base velocity it
+# reads. Success in MuJoCo is not asserted here
 # (results/sim2sim/README.md has the comparison); the runner's working is.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,6 +24,17 @@ done
 # closer (max |dz| 0.015 m against 0.038 m at 5 ms; results/sim2sim/README.md, session 24).
 bash scripts/sim2sim.sh --task results/hurdle-jump-go2-s4/task.toml --robot go2 --cross-check \
     --substeps 5 --json
+# KLEIYN (configs/robots/kleiyn.toml, 8 solver iterations): base heights within 5 cm over the
+# same scripts (its jump: 0.024 m; at 4 iterations 0.099 m; docs/kleiyn.md). Its odometry
+# check is reported, not asserted: no KLEIYN student integrates odometry (0.064 m on its jump).
+bash scripts/sim2sim.sh --task hurdle-jump --robot kleiyn --cross-check --json > "$tmp/kleiyn.json" || true
+python3 - "$tmp/kleiyn.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+for r in d["cross_check"]:
+    print(f"kleiyn {r['name']}: max |dz| {r['max_abs_diff_m']:.4f} m, odometry {r['odometry_max_abs_err_m']:.4f} m")
+    assert r["max_abs_diff_m"] <= d["tolerance_m"], r
+PY
 run=results/hurdle-jump-go2-s4
 "$WARL_BIN" export --checkpoint "$run/student" --task "$run/task.toml" \
     --out "$tmp/student.onnx" > /dev/null
@@ -85,5 +97,20 @@ for engine, row in d["engines"].items():
     assert row["recomputed_max_abs_diff"] < 1e-3, (engine, row["recomputed_max_abs_diff"])
     assert len(row["own_inputs"]) == 2 and all(v >= 0 for v in row["own_inputs"]), row
 assert set(d["mean_abs_input_difference"]) >= {"joint_velocity", "command"}, d
+PY
+# (5) A student that reads the measured base velocity (`[distill] measured_velocity`): a
+# 2-iteration distillation, exported with its third input `base_velocity`, which the runner
+# must feed from MuJoCo's state (2 episodes).
+sed -e 's/^measured_velocity.*/measured_velocity = true/' -e 's/^hidden = .*/hidden = [32]/' \
+    configs/train/default.toml > "$tmp/velocity.toml"
+"$WARL_BIN" distill --teacher "$run" --task "$run/task.toml" --robot go2 --config "$tmp/velocity.toml" \
+    --out "$tmp/velocity" --iterations 2 --envs 8 --history 3 --no-progress 2> /dev/null
+"$WARL_BIN" export --checkpoint "$tmp/velocity" --task "$run/task.toml" --out "$tmp/velocity.onnx" > /dev/null
+bash scripts/sim2sim.sh --policy "$tmp/velocity.onnx" --task "$run/task.toml" --robot go2 \
+    --episodes 2 --json | tee "$tmp/velocity.json"
+python3 - "$tmp/velocity.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+assert d["episodes"] == 2 and 0.0 <= d["success_rate"] <= 1.0, d
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

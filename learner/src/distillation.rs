@@ -72,6 +72,12 @@ pub struct DistillConfig {
     /// rad/s on the joint velocities). 0, the default, is the paper's (silent) rule; a
     /// deviation for sim2sim (docs/deviations.md, "Teacher-student").
     pub observation_noise: f32,
+    /// The student reads the measured base linear velocity (body frame, m/s, as a robot's
+    /// state estimator reports it: o_priv's last segment, raw) after the command, with
+    /// uniform noise of +-0.1 m/s times `observation_noise` (legged_gym's `lin_vel` scale).
+    /// false, the default, is the paper's pi_s(a | o_prop); a deviation for sim2sim
+    /// (docs/deviations.md, "Teacher-student"). Excludes `estimator` (which infers it).
+    pub measured_velocity: bool,
 }
 
 impl Default for DistillConfig {
@@ -92,6 +98,7 @@ impl Default for DistillConfig {
             estimator_hidden: vec![256, 128],
             odometry: OdometrySource::Off,
             observation_noise: 0.0,
+            measured_velocity: false,
         }
     }
 }
@@ -124,6 +131,12 @@ impl DistillConfig {
             return bad(
                 "odometry",
                 "the odometry's offset to p* goes into the command slot: needs `command = true`",
+            );
+        }
+        if self.measured_velocity && self.estimator {
+            return bad(
+                "measured_velocity",
+                "the student is given the velocity the estimator would infer: set `estimator = false`",
             );
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
@@ -473,6 +486,7 @@ mod tests {
             num_joints: 2,
             command_dim: 0,
             estimate_dim: 0,
+            velocity_dim: 0,
         }
     }
 
@@ -699,6 +713,14 @@ mod tests {
                 ..d()
             },
             "distill.odometry",
+        );
+        refused(
+            DistillConfig {
+                estimator: true,
+                measured_velocity: true,
+                ..d()
+            },
+            "distill.measured_velocity",
         );
         for noise in [-0.1, f32::NAN, 6.0] {
             refused(

@@ -47,12 +47,17 @@ pub struct StudentDims {
     /// no estimator (students saved before it existed).
     #[serde(default)]
     pub estimate_dim: usize,
+    /// Entries of the measured base linear velocity after the command (body frame, m/s, raw:
+    /// what a robot's state estimator reports; `[distill] measured_velocity`), or 0: the
+    /// paper's student, which has none (students saved before it existed).
+    #[serde(default)]
+    pub velocity_dim: usize,
 }
 
 impl StudentDims {
-    /// One input row: the o_prop history, then the command.
+    /// One input row: the o_prop history, then the command, then the measured velocity.
     pub fn input_dim(&self) -> usize {
-        self.history_dim() + self.command_dim
+        self.history_dim() + self.command_dim + self.velocity_dim
     }
 
     /// The o_prop history part of a row (the estimator's input).
@@ -93,13 +98,14 @@ impl Student {
             && ok(dims.num_joints)
             && dims.command_dim <= MAX_WIDTH
             && dims.estimate_dim <= MAX_WIDTH
+            && dims.velocity_dim <= MAX_WIDTH
             && (1..=MAX_HISTORY).contains(&dims.history)
             && hidden.iter().all(|w| ok(*w))
             && (!has_est
                 || (!estimator_hidden.is_empty() && estimator_hidden.iter().all(|w| ok(*w))));
         if !sane {
             return Err(PolicyError::InvalidInput(format!(
-                "student dims {dims:?} / hidden {hidden:?} / estimator_hidden {estimator_hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY}, command_dim and estimate_dim 0..={MAX_WIDTH}; an estimator needs at least one layer)"
+                "student dims {dims:?} / hidden {hidden:?} / estimator_hidden {estimator_hidden:?}: each must be in 1..={MAX_WIDTH} (history 1..={MAX_HISTORY}, command_dim, estimate_dim and velocity_dim 0..={MAX_WIDTH}; an estimator needs at least one layer)"
             )));
         }
         let device = Device::Cpu;
@@ -297,7 +303,8 @@ impl Student {
 const EST_PREFIX: &str = "pi_s_est.";
 
 /// The student's input rows of `n` robots: the last `history` o_prop rows, oldest first,
-/// then the episode's command (`command_dim` entries).
+/// then the episode's command (`command_dim` entries), then the measured base velocity
+/// (`velocity_dim`).
 #[derive(Debug, Clone)]
 pub struct PropHistory {
     n: usize,
@@ -346,24 +353,49 @@ impl PropHistory {
     /// `VecEnv::commands`); a student without a command ignores them, one whose command has
     /// another size than the source's is refused.
     pub fn set_commands(&mut self, commands: &[f32], source_dim: usize) -> Result<()> {
-        let c = self.dims.command_dim;
+        let at = self.dims.history_dim();
+        self.set_slot("command", at, self.dims.command_dim, commands, source_dim)
+    }
+
+    /// Sets every robot's measured base velocity from `velocities` (`n x source_dim`, body
+    /// frame, m/s); ignored by a student without that input, refused at another size.
+    pub fn set_velocities(&mut self, velocities: &[f32], source_dim: usize) -> Result<()> {
+        let at = self.dims.history_dim() + self.dims.command_dim;
+        self.set_slot(
+            "velocity",
+            at,
+            self.dims.velocity_dim,
+            velocities,
+            source_dim,
+        )
+    }
+
+    /// Every row's entries `at..at + c` from `src` (`n x source_dim`).
+    fn set_slot(
+        &mut self,
+        what: &str,
+        at: usize,
+        c: usize,
+        src: &[f32],
+        source_dim: usize,
+    ) -> Result<()> {
         if c == 0 {
             return Ok(());
         }
         if source_dim != c {
             return Err(PolicyError::InvalidInput(format!(
-                "student command: {c} entries, the environment gives {source_dim}"
+                "student {what}: {c} entries, the environment gives {source_dim}"
             )));
         }
-        check_len("student commands", commands.len(), self.n * c)?;
-        let (w, off) = (self.dims.input_dim(), self.dims.input_dim() - c);
-        for (i, cmd) in commands.chunks(c).enumerate() {
-            self.rows[i * w + off..(i + 1) * w].copy_from_slice(cmd);
+        check_len(&format!("student {what}s"), src.len(), self.n * c)?;
+        let w = self.dims.input_dim();
+        for (i, v) in src.chunks(c).enumerate() {
+            self.rows[i * w + at..i * w + at + c].copy_from_slice(v);
         }
         Ok(())
     }
 
-    /// `n` rows of `prop_dim * history + command_dim`.
+    /// `n` rows of `prop_dim * history + command_dim + velocity_dim`.
     pub fn rows(&self) -> &[f32] {
         &self.rows
     }
@@ -380,6 +412,7 @@ mod tests {
             num_joints: 2,
             command_dim: 0,
             estimate_dim: 0,
+            velocity_dim: 0,
         }
     }
 
@@ -390,6 +423,7 @@ mod tests {
             num_joints: 1,
             command_dim,
             estimate_dim: 0,
+            velocity_dim: 0,
         }
     }
 
@@ -427,6 +461,7 @@ mod tests {
             num_joints: 2,
             command_dim: 1,
             estimate_dim: 3,
+            velocity_dim: 0,
         };
         assert_eq!((d.input_dim(), d.policy_input_dim()), (7, 10));
         let s = Student::new(d, &[8], &[6, 4], 5).unwrap();
@@ -498,6 +533,32 @@ mod tests {
     }
 
     #[test]
+    fn the_measured_velocity_follows_the_command() {
+        let d = StudentDims {
+            velocity_dim: 3,
+            ..hist_dims(2, 1, 3)
+        };
+        assert_eq!(d.input_dim(), 2 + 3 + 3);
+        let mut h = PropHistory::new(2, d);
+        h.push(0, &[7.0, 8.0], true);
+        h.set_velocities(&[0.5, -0.1, 0.0, 1.0, 2.0, 3.0], 3)
+            .unwrap();
+        h.set_commands(&[1.0, 0.0, 0.5, 0.0, 0.0, 0.0], 3).unwrap();
+        h.push(0, &[5.0, 6.0], false);
+        assert_eq!(&h.rows()[..8], &[5.0, 6.0, 1.0, 0.0, 0.5, 0.5, -0.1, 0.0]);
+        assert_eq!(&h.rows()[8..], &[0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0]);
+        let e = h.set_velocities(&[0.0; 4], 2).unwrap_err().to_string();
+        assert!(e.contains("velocity") && e.contains("gives 2"), "{e}");
+        // A student without the input ignores it (the paper's student).
+        let mut plain = PropHistory::new(2, hist_dims(2, 1, 3));
+        plain.set_velocities(&[9.0; 6], 3).unwrap();
+        assert!(plain.rows().iter().all(|v| *v != 9.0));
+        // A student with it has a wider first layer.
+        let s = Student::new(d, &[4], &[], 0).unwrap();
+        assert_eq!(s.act(h.rows(), 2).unwrap().len(), 2);
+    }
+
+    #[test]
     fn safetensors_round_trip_and_bad_inputs() {
         let s = Student::new(dims(), &[8], &[], 4).unwrap();
         let x = vec![0.3f32; 2 * dims().input_dim()];
@@ -528,6 +589,7 @@ mod tests {
             num_joints: 12,
             command_dim: 0,
             estimate_dim: 0,
+            velocity_dim: 0,
         };
         assert!(
             Student::new(huge, &[8], &[], 0).is_err(),

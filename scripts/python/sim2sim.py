@@ -496,6 +496,7 @@ class Policy:
 
         self.teacher = "obs" in ins and "q_ref" in outs
         self.odometry = False
+        self.velocity = False
         if self.teacher:
             layout = [(x.get("name"), x.get("size")) for x in scene["obs"].get("layout", [])]
             if scene["task"]["kind"] != "goal" or layout[len(PROP_LAYOUT):] != PRIV_LAYOUT:
@@ -550,17 +551,28 @@ class Policy:
         if odometry == "measured" and scene["task"]["kind"] != "goal":
             raise bad("it integrates odometry towards a goal, and the task is not a goal task")
         self.odometry = odometry == "measured"
+        # `[distill] measured_velocity`: the body-frame base velocity as a third input.
+        if "base_velocity" in ins:
+            v_shape = ins["base_velocity"]
+            if len(v_shape) != 2 or (isinstance(v_shape[1], int) and v_shape[1] != 3) \
+                    or meta.get("velocity_dim", "3") != "3":
+                raise bad(f"input `base_velocity` has shape {v_shape} (metadata velocity_dim "
+                          f"{meta.get('velocity_dim')!r}), expected [batch, 3]")
+            self.velocity = True
 
-    def __call__(self, history, command, priv=None):
-        return self.run(history, command, priv)[1]
+    def __call__(self, history, command, priv=None, velocity=None):
+        return self.run(history, command, priv, velocity)[1]
 
-    def run(self, history, command, priv=None):
-        """(actions, q_ref): the mean joint actions before eq. (2), and the joint targets."""
+    def run(self, history, command, priv=None, velocity=None):
+        """(actions, q_ref): the mean joint actions before eq. (2), and the joint targets.
+        `velocity`: the body-frame base velocity, for a student that reads it."""
         if self.teacher:
             obs = np.concatenate([history[:, -1], priv], axis=1).astype(np.float32)
             return self.sess.run(["actions", "q_ref"], {"obs": obs})
-        return self.sess.run(["actions", "q_ref"],
-                             {"o_prop_history": history, "command": command})
+        feed = {"o_prop_history": history, "command": command}
+        if self.velocity:
+            feed["base_velocity"] = velocity.astype(np.float32)
+        return self.sess.run(["actions", "q_ref"], feed)
 
 
 class Imitation:
@@ -709,12 +721,14 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
         need_priv = policy.teacher or imitation is not None
         priv = np.zeros((k, PRIV_DIM), np.float32) if need_priv else None
         odo = [None] * k
+        vel = np.zeros((k, 3), np.float32)
         for e, i in enumerate(idx):
             d = datas[e]
             world.restore(d)
             d.qvel[world.bv:world.bv + 2] += plans[i]["v0"]  # a rigid motion of the robot
             mujoco.mj_forward(world.model, d)
             hist[e, :] = world.observe(d, 0)  # every slot holds the first o_prop
+            vel[e] = world.base_velocity(d)
             if policy.odometry:
                 o = hist[e, -1]
                 odo[e] = Odometry(plans[i]["command"], world.policy_dt, o[0:3], o[3:6],
@@ -733,7 +747,7 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
         for step in range(1, steps + 1):
             act = np.flatnonzero(active)
             p_act = None if priv is None else priv[act]
-            actions, q_ref = policy.run(hist[act], cmd[act], p_act)
+            actions, q_ref = policy.run(hist[act], cmd[act], p_act, vel[act])
             q_ref = q_ref.astype(float)
             if imitation is not None:
                 teacher_q = imitation.record(actions, hist[act], p_act, step)
@@ -767,6 +781,7 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                 elif step < steps:
                     hist[e, :-1] = hist[e, 1:]
                     hist[e, -1] = world.observe(d, step)
+                    vel[e] = world.base_velocity(d)
                     if odo[e] is not None:
                         o = hist[e, -1]
                         odo[e].update(o[0:3], o[3:6], world.base_velocity(d))

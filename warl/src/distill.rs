@@ -6,7 +6,8 @@
 //!
 //! Each iteration every robot runs `steps_per_iteration` policy steps. No wrench is applied:
 //! the teacher is the final, joint-only policy. The student is also told the episode's
-//! command (`[distill] command`, `warl_sim::task::COMMAND_DIM`), as a real robot is.
+//! command (`[distill] command`, `warl_sim::task::COMMAND_DIM`), as a real robot is, and,
+//! with `[distill] measured_velocity`, the base velocity its state estimator would report.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -192,6 +193,66 @@ impl StudentCommands {
     }
 }
 
+/// legged_gym's `noise_scales.lin_vel` (m/s at `noise_level` 1): the noise on a
+/// `measured_velocity` student's velocity input while it is distilled.
+pub const VELOCITY_NOISE: f32 = 0.1;
+
+/// The measured base velocity a `[distill] measured_velocity` student reads after its
+/// command: the body-frame base linear velocity of each robot's raw observation (o_priv's
+/// last segment, what a state estimator reports), plus uniform noise while it is distilled.
+pub struct StudentVelocity {
+    at: usize,
+    len: usize,
+    noise: f32,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl StudentVelocity {
+    /// None for a student without the input; `noise` is the half-width in m/s (0 in eval).
+    pub fn new(dims: &StudentDims, env: &VecEnv, noise: f32, seed: u64) -> Result<Option<Self>> {
+        if dims.velocity_dim == 0 {
+            return Ok(None);
+        }
+        let c = &env.spec.cfg;
+        let (at, len) = warl_sim::task::obs_segment(
+            c.task.kind,
+            c.robot.num_joints(),
+            warl_sim::task::BASE_VELOCITY,
+        )
+        .context("the observation has no base velocity for the student's velocity input")?;
+        anyhow::ensure!(
+            len == dims.velocity_dim,
+            "the student reads {} velocity entries, task `{}` measures {len}",
+            dims.velocity_dim,
+            c.task.name
+        );
+        Ok(Some(Self {
+            at,
+            len,
+            noise,
+            rng: <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed ^ 0x76656c),
+        }))
+    }
+
+    /// Every robot's velocity input from the raw observations (`n x od`) into `hist`.
+    pub fn set(&mut self, hist: &mut PropHistory, raw: &[f32], od: usize) -> Result<()> {
+        use rand::Rng;
+        let len = self.len;
+        let mut v: Vec<f32> = raw
+            .chunks(od)
+            .flat_map(|r| &r[self.at..self.at + len])
+            .copied()
+            .collect();
+        if self.noise > 0.0 {
+            for x in &mut v {
+                *x += self.rng.random_range(-self.noise..self.noise);
+            }
+        }
+        hist.set_velocities(&v, len)?;
+        Ok(())
+    }
+}
+
 /// The o_prop normaliser: the teacher's statistics for the first `prop_dim` dims.
 pub fn prop_normalizer(teacher: &ObsNormalizer, prop_dim: usize) -> Result<ObsNormalizer> {
     let mut s = teacher.state().clone();
@@ -245,13 +306,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let n = cfg.envs;
     let mut env = VecEnv::new(env_cfg, n, a.threads, a.seed, false)?;
     let (od, nj) = (env.obs_dim(), env.num_joints());
-    let td = teacher.dims();
-    anyhow::ensure!(
-        td.obs_dim == od && td.num_joints == nj,
-        "--teacher expects obs {} / joints {}, task `{task}` on `{robot}` has {od} / {nj}",
-        td.obs_dim,
-        td.num_joints,
-    );
+    crate::eval::fits_env(&teacher, &env)
+        .with_context(|| format!("--teacher on task `{task}`, robot `{robot}`"))?;
     anyhow::ensure!(
         !a.out.join("student.json").exists(),
         "--out {} already holds a student: pick another --out or delete it",
@@ -267,6 +323,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
         num_joints: nj,
         command_dim: if cfg.command { COMMAND_DIM } else { 0 },
         estimate_dim: if cfg.estimator { est_len } else { 0 },
+        velocity_dim: if cfg.measured_velocity { est_len } else { 0 },
     };
     // Eq. (2) saturates at |lambda a| = 1: beyond it every action is the same joint target.
     let saturation = Some(1.0 / env.spec.cfg.sim.lambda_joint);
@@ -299,6 +356,8 @@ pub fn run(a: DistillArgs) -> Result<()> {
     };
     let mut commands = StudentCommands::new(cfg.odometry, &env)?;
     let mut noise = PropNoise::new(cfg.observation_noise, &env, prop_dim, a.seed);
+    let mut velocity =
+        StudentVelocity::new(&dims, &env, cfg.observation_noise * VELOCITY_NOISE, a.seed)?;
     normalize(env.observations(), &mut obs)?;
     match &mut noise {
         Some(z) => hist.push_rows(z.rows(env.observations(), od, &norm)?, od, |_| true),
@@ -308,6 +367,9 @@ pub fn run(a: DistillArgs) -> Result<()> {
         &commands.next(&env, env.observations(), |_| true),
         COMMAND_DIM,
     )?;
+    if let Some(v) = &mut velocity {
+        v.set(&mut hist, env.observations(), od)?;
+    }
     let bar = if a.no_progress {
         indicatif::ProgressBar::hidden()
     } else {
@@ -346,6 +408,9 @@ pub fn run(a: DistillArgs) -> Result<()> {
             // The step's buffers are the env's observations (`out` borrows it).
             let c = commands.next(&env, env.observations(), |i| ended[i]);
             hist.set_commands(&c, COMMAND_DIM)?;
+            if let Some(v) = &mut velocity {
+                v.set(&mut hist, env.observations(), od)?;
+            }
         }
         let collect_time_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();

@@ -146,7 +146,7 @@ struct Imitation {
 
 /// A policy's observation and joint counts against the env it is to act in (the run's
 /// task and robot, or a student's).
-fn fits_env(model: &ActorCritic, env: &VecEnv) -> Result<()> {
+pub(crate) fn fits_env(model: &ActorCritic, env: &VecEnv) -> Result<()> {
     let d = model.dims();
     anyhow::ensure!(
         d.obs_dim == env.obs_dim() && d.num_joints == env.num_joints(),
@@ -552,6 +552,8 @@ enum DriverKind {
         norm: ObsNormalizer,
         hist: warl_policy::PropHistory,
         commands: crate::distill::StudentCommands,
+        /// A `measured_velocity` student's velocity input (noise-free, as eval reads it).
+        velocity: Option<crate::distill::StudentVelocity>,
         prop_dim: usize,
         props: Vec<f32>,
         actions: Vec<f32>,
@@ -584,8 +586,8 @@ impl Driver {
         match &self.kind {
             DriverKind::Student { student, hist, .. } => {
                 let d = student.dims();
-                let w = d.input_dim();
-                &hist.rows()[i * w + w - d.command_dim..(i + 1) * w]
+                let at = i * d.input_dim() + d.history_dim();
+                &hist.rows()[at..at + d.command_dim]
             }
             DriverKind::Teacher { .. } => &[],
         }
@@ -698,12 +700,14 @@ impl Driver {
         env.set_wrench_source(WrenchSource::None);
         env.set_iteration(meta.teacher_iteration);
         let commands = crate::distill::StudentCommands::new(meta.config.odometry, &env)?;
+        let velocity = crate::distill::StudentVelocity::new(&d, &env, 0.0, a.seed)?;
         let mut driver = Driver {
             kind: DriverKind::Student {
                 student,
                 norm,
                 hist: warl_policy::PropHistory::new(n, d),
                 commands,
+                velocity,
                 prop_dim,
                 props: vec![0.0f32; n * prop_dim],
                 actions: Vec::new(),
@@ -716,13 +720,15 @@ impl Driver {
     }
 
     /// The student's history takes each robot's current o_prop (normalised by the student's
-    /// own normaliser, which covers o_prop only) and command (from odometry, if it was
-    /// distilled with it); `restart(i)` clears robot i's.
+    /// own normaliser, which covers o_prop only), command (from odometry, if it was
+    /// distilled with it) and measured velocity (if it reads one); `restart(i)` clears robot
+    /// i's.
     fn push_history(&mut self, env: &VecEnv, restart: &dyn Fn(usize) -> bool) -> Result<()> {
         if let DriverKind::Student {
             norm,
             hist,
             commands,
+            velocity,
             prop_dim,
             props,
             ..
@@ -736,6 +742,9 @@ impl Driver {
             norm.normalize(props)?;
             hist.push_rows(props, pd, restart);
             hist.set_commands(&commands.next(env, obs, restart), COMMAND_DIM)?;
+            if let Some(v) = velocity {
+                v.set(hist, obs, od)?;
+            }
         }
         Ok(())
     }

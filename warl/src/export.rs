@@ -4,7 +4,8 @@
 //! Two kinds of policy:
 //! * a `warl distill` student pi_s(a | o_prop history, command): inputs `o_prop_history`
 //!   `[batch, history, prop_dim]` (oldest step first; after a reset every slot holds the first
-//!   o_prop, as warl fills it) and `command` `[batch, 3]`;
+//!   o_prop, as warl fills it), `command` `[batch, 3]` and, for a student distilled with
+//!   `[distill] measured_velocity`, `base_velocity` `[batch, 3]` (body frame, m/s);
 //! * a training run's joint policy pi_j(a | o_prop, o_priv): input `obs` `[batch, obs_dim]`
 //!   (privileged, so for sim2sim and analysis rather than a robot).
 //!
@@ -79,6 +80,9 @@ pub struct Exportable {
     pub command_dim: usize,
     /// What the command input holds after the start (`[distill] odometry`; student only).
     pub odometry: OdometrySource,
+    /// Raw measured base velocity entries after the command (`[distill] measured_velocity`;
+    /// student only).
+    pub velocity_dim: usize,
     pub iteration: u64,
     pub task: String,
     pub robot: String,
@@ -105,6 +109,7 @@ impl Exportable {
                 step_dim: d.prop_dim,
                 command_dim: d.command_dim,
                 odometry: meta.config.odometry,
+                velocity_dim: d.velocity_dim,
                 iteration: meta.iterations,
                 task: a.task.clone().unwrap_or(meta.task),
                 robot: a.robot.clone().unwrap_or(meta.robot),
@@ -124,6 +129,7 @@ impl Exportable {
                 step_dim: obs_dim,
                 command_dim: 0,
                 odometry: OdometrySource::Off,
+                velocity_dim: 0,
                 iteration: meta.iteration,
                 task,
                 robot,
@@ -136,14 +142,15 @@ impl Exportable {
             e.step_dim
         );
         let est_dim = e.estimator.last().map_or(0, |l| l.out_dim);
-        let want = e.history * e.step_dim + e.command_dim + est_dim;
+        let want = e.raw_dim() + est_dim;
         anyhow::ensure!(
             e.layers.first().map(|l| l.in_dim) == Some(want),
-            "--checkpoint: the network reads {:?} inputs, history {} x {} + command {} + estimate {est_dim} = {want}",
+            "--checkpoint: the network reads {:?} inputs, history {} x {} + command {} + velocity {} + estimate {est_dim} = {want}",
             e.layers.first().map(|l| l.in_dim),
             e.history,
             e.step_dim,
-            e.command_dim
+            e.command_dim,
+            e.velocity_dim
         );
         anyhow::ensure!(
             e.estimator
@@ -157,11 +164,16 @@ impl Exportable {
         Ok(e)
     }
 
-    /// warl's own forward on raw rows (`history * step_dim + command_dim` each): the history
-    /// normalised as `warl eval` does, then the candle network's mean action.
+    /// One raw input row: the history, the command, the measured velocity.
+    pub fn raw_dim(&self) -> usize {
+        self.history * self.step_dim + self.command_dim + self.velocity_dim
+    }
+
+    /// warl's own forward on raw rows ([`Self::raw_dim`] each): the history normalised as
+    /// `warl eval` does, then the candle network's mean action.
     pub fn forward(&self, raw: &[f32], n: usize) -> Result<Vec<f32>> {
         let hw = self.history * self.step_dim;
-        let w = hw + self.command_dim;
+        let w = self.raw_dim();
         anyhow::ensure!(
             raw.len() == n * w,
             "forward: {} values for {n} rows of {w}",
@@ -225,6 +237,14 @@ pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
                 "the episode's command, raw: goal offset in the start heading frame (m, 0 when staying), or [turns, 0, 0]",
             );
             h = g.node("Concat", &[&h, &c], vec![attr_i("axis", 1)]);
+        }
+        if e.velocity_dim > 0 {
+            let v = g.input(
+                "base_velocity",
+                &[batch.clone(), Dim::Fixed(e.velocity_dim)],
+                "the measured base linear velocity in the body frame (m/s, raw), as a state estimator reports it",
+            );
+            h = g.node("Concat", &[&h, &v], vec![attr_i("axis", 1)]);
         }
         if !e.estimator.is_empty() {
             // The estimator reads the normalised history; its estimate follows the command.
@@ -297,6 +317,7 @@ fn metadata(e: &Exportable, spec: &EnvSpec) -> Result<Vec<(String, String)>> {
         ("prop_dim", prop_dim.to_string()),
         ("history", e.history.to_string()),
         ("command_dim", e.command_dim.to_string()),
+        ("velocity_dim", e.velocity_dim.to_string()),
         ("joint_names", json(&r.joints)?),
         ("q_def", json(&r.q_def)?),
         ("q_range", json(&r.q_range)?),
@@ -377,6 +398,7 @@ pub fn samples(e: &Exportable, spec: &EnvSpec, n: usize, seed: u64) -> Result<Sa
     let st = e.norm.state();
     let mut x = Vec::with_capacity(n * e.history * e.step_dim);
     let mut cmd = Vec::with_capacity(n * e.command_dim);
+    let mut vel = Vec::with_capacity(n * e.velocity_dim);
     for _ in 0..n {
         for _ in 0..e.history {
             for k in 0..e.step_dim {
@@ -387,13 +409,16 @@ pub fn samples(e: &Exportable, spec: &EnvSpec, n: usize, seed: u64) -> Result<Sa
         for _ in 0..e.command_dim {
             cmd.push(rng.random_range(-2.0f32..2.0));
         }
+        for _ in 0..e.velocity_dim {
+            vel.push(rng.random_range(-3.0f32..3.0));
+        }
     }
-    let w = e.history * e.step_dim + e.command_dim;
-    let mut rows = Vec::with_capacity(n * w);
+    let (hw, c, vd) = (e.history * e.step_dim, e.command_dim, e.velocity_dim);
+    let mut rows = Vec::with_capacity(n * e.raw_dim());
     for i in 0..n {
-        let hw = e.history * e.step_dim;
         rows.extend_from_slice(&x[i * hw..(i + 1) * hw]);
-        rows.extend_from_slice(&cmd[i * e.command_dim..(i + 1) * e.command_dim]);
+        rows.extend_from_slice(&cmd[i * c..(i + 1) * c]);
+        rows.extend_from_slice(&vel[i * vd..(i + 1) * vd]);
     }
     let actions = e.forward(&rows, n)?;
     let nj = e.num_joints();
@@ -414,6 +439,11 @@ pub fn samples(e: &Exportable, spec: &EnvSpec, n: usize, seed: u64) -> Result<Sa
         names.push("command".to_string());
         shapes.push(vec![n, e.command_dim]);
         inputs.push(cmd);
+    }
+    if e.velocity_dim > 0 {
+        names.push("base_velocity".to_string());
+        shapes.push(vec![n, e.velocity_dim]);
+        inputs.push(vel);
     }
     Ok(Samples {
         input_names: names,
@@ -462,6 +492,16 @@ pub fn run(a: ExportArgs) -> Result<()> {
             e.command_dim == COMMAND_DIM,
             "--checkpoint: a command of {} entries, warl's has {COMMAND_DIM}",
             e.command_dim
+        );
+    }
+    if e.velocity_dim > 0 {
+        let (_, len) =
+            warl_sim::task::obs_segment(cfg.task.kind, nj, warl_sim::task::BASE_VELOCITY)
+                .context("--task: its observation has no base velocity for the student's input")?;
+        anyhow::ensure!(
+            e.velocity_dim == len,
+            "--checkpoint: a velocity input of {} entries, the task measures {len}",
+            e.velocity_dim
         );
     }
     // The env's own eq. (2) (q_lo/q_hi are the MJCF joint ranges of the built robot).

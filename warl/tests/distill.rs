@@ -319,7 +319,7 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         (
             "teacher on another task",
             distill_on("backflip", &[]),
-            "--teacher expects obs",
+            "the policy expects obs",
         ),
         (
             "a teacher that does not exist",

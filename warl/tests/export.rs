@@ -242,6 +242,79 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
 }
 
 #[test]
+fn a_student_with_a_measured_velocity_runs_in_tract_as_in_warl() {
+    // `[distill] measured_velocity = true`: the student reads the body-frame base velocity
+    // after its command; distilled, evaluated, and exported with a third input that tract
+    // must feed to the policy as warl does.
+    let tmp = TempDir::new("export-velocity");
+    let int = |v: i64| toml::Value::Integer(v);
+    let cfg = train_config(
+        tmp.path(),
+        "distill.toml",
+        &[
+            ("distill.measured_velocity", toml::Value::Boolean(true)),
+            ("distill.observation_noise", toml::Value::Float(1.0)),
+            ("distill.hidden", toml::Value::Array(vec![int(32)])),
+            ("distill.envs", int(8)),
+            ("distill.steps_per_iteration", int(8)),
+            ("distill.history", int(3)),
+        ],
+    );
+    let out = tmp.join("student");
+    let task = hurdle().join("task.toml").display().to_string();
+    let r = warl(
+        &args(&[
+            "distill",
+            "--teacher",
+            &hurdle().display().to_string(),
+            "--task",
+            &task,
+            "--config",
+            &cfg.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--iterations",
+            "2",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
+    let meta = read_json(&out.join("student.json"));
+    assert_eq!(meta["dims"]["velocity_dim"], 3, "{meta}");
+    assert_eq!(meta["dims"]["estimate_dim"], 0, "{meta}");
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &out.display().to_string(),
+            "--task",
+            &task,
+            "--robot",
+            "go2",
+            "--episodes",
+            "2",
+            "--envs",
+            "2",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
+    let (onnx, s) = export(&tmp, &out, "velocity");
+    assert_eq!(
+        s["input_names"],
+        serde_json::json!(["o_prop_history", "command", "base_velocity"])
+    );
+    let (da, dq) = tract_vs_warl(&onnx, &s);
+    eprintln!("velocity student: max relative |diff| actions {da:e}, max |diff| q_ref {dq:e}");
+    assert!(da <= ACTION_RTOL, "actions differ by {da}");
+    assert!(dq <= Q_REF_ATOL, "q_ref differs by {dq}");
+}
+
+#[test]
 fn the_joint_policy_runs_in_tract_as_in_warl_and_carries_its_metadata() {
     let tmp = TempDir::new("export-teacher");
     let (onnx, s) = export(&tmp, &hurdle(), "teacher");
