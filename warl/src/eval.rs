@@ -553,7 +553,7 @@ enum DriverKind {
         hist: warl_policy::PropHistory,
         commands: crate::distill::StudentCommands,
         /// A `measured_velocity` student's velocity input (noise-free, as eval reads it).
-        velocity: Option<crate::distill::StudentVelocity>,
+        velocity: Option<Box<crate::distill::StudentVelocity>>,
         prop_dim: usize,
         props: Vec<f32>,
         actions: Vec<f32>,
@@ -700,7 +700,7 @@ impl Driver {
         env.set_wrench_source(WrenchSource::None);
         env.set_iteration(meta.teacher_iteration);
         let commands = crate::distill::StudentCommands::new(meta.config.odometry, &env)?;
-        let velocity = crate::distill::StudentVelocity::new(&d, &env, 0.0, a.seed)?;
+        let velocity = crate::distill::StudentVelocity::new(&d, &env, 0.0, a.seed)?.map(Box::new);
         let mut driver = Driver {
             kind: DriverKind::Student {
                 student,
