@@ -230,21 +230,23 @@ pub fn build_graph(e: &Exportable, spec: &EnvSpec) -> GraphBuilder {
         let shape = g.constant_i64("flat", &[-1, (e.history * e.step_dim) as i64]);
         h = g.node("Reshape", &[&h, &shape], vec![]);
         let flat = h.clone();
-        if e.command_dim > 0 {
-            let c = g.input(
+        // The raw inputs after the normalised history, in the student's row order.
+        for (name, dim, doc) in [
+            (
                 "command",
-                &[batch.clone(), Dim::Fixed(e.command_dim)],
+                e.command_dim,
                 "the episode's command, raw: goal offset in the start heading frame (m, 0 when staying), or [turns, 0, 0]",
-            );
-            h = g.node("Concat", &[&h, &c], vec![attr_i("axis", 1)]);
-        }
-        if e.velocity_dim > 0 {
-            let v = g.input(
+            ),
+            (
                 "base_velocity",
-                &[batch.clone(), Dim::Fixed(e.velocity_dim)],
+                e.velocity_dim,
                 "the measured base linear velocity in the body frame (m/s, raw), as a state estimator reports it",
-            );
-            h = g.node("Concat", &[&h, &v], vec![attr_i("axis", 1)]);
+            ),
+        ] {
+            if dim > 0 {
+                let x = g.input(name, &[batch.clone(), Dim::Fixed(dim)], doc);
+                h = g.node("Concat", &[&h, &x], vec![attr_i("axis", 1)]);
+            }
         }
         if !e.estimator.is_empty() {
             // The estimator reads the normalised history; its estimate follows the command.

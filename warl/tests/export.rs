@@ -130,6 +130,62 @@ fn tract_vs_warl(onnx: &Path, s: &serde_json::Value) -> (f32, f32) {
     (da, dq)
 }
 
+/// A 2-iteration `warl distill` of the committed teacher with the default config plus
+/// `overrides` (small nets, 8 robots, history 3), then a 2-episode `warl eval` of the student;
+/// the student's directory.
+fn distill_and_eval(tmp: &TempDir, overrides: &[(&str, toml::Value)]) -> PathBuf {
+    let int = |v: i64| toml::Value::Integer(v);
+    let mut all = vec![
+        ("distill.hidden", toml::Value::Array(vec![int(32)])),
+        ("distill.envs", int(8)),
+        ("distill.steps_per_iteration", int(8)),
+        ("distill.history", int(3)),
+    ];
+    all.extend(overrides.iter().cloned());
+    let cfg = train_config(tmp.path(), "distill.toml", &all);
+    let out = tmp.join("student");
+    let task = hurdle().join("task.toml").display().to_string();
+    let r = warl(
+        &args(&[
+            "distill",
+            "--teacher",
+            &hurdle().display().to_string(),
+            "--task",
+            &task,
+            "--config",
+            &cfg.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--iterations",
+            "2",
+            "--no-progress",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
+    let r = warl(
+        &args(&[
+            "eval",
+            "--checkpoint",
+            &out.display().to_string(),
+            "--task",
+            &task,
+            "--robot",
+            "go2",
+            "--episodes",
+            "2",
+            "--envs",
+            "2",
+            "--json",
+        ]),
+        tmp.path(),
+        Duration::from_secs(120),
+    );
+    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
+    out
+}
+
 #[test]
 fn the_student_runs_in_tract_as_in_warl() {
     let tmp = TempDir::new("export-student");
@@ -153,65 +209,20 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
     // `odometry = "measured"` too: distilled, evaluated and exported with it, the file's
     // metadata says what its `command` input holds.
     let tmp = TempDir::new("export-estimator");
-    let int = |v: i64| toml::Value::Integer(v);
-    let cfg = train_config(
-        tmp.path(),
-        "distill.toml",
+    let out = distill_and_eval(
+        &tmp,
         &[
             ("distill.estimator", toml::Value::Boolean(true)),
             (
                 "distill.estimator_hidden",
-                toml::Value::Array(vec![int(16)]),
+                toml::Value::Array(vec![toml::Value::Integer(16)]),
             ),
-            ("distill.hidden", toml::Value::Array(vec![int(32)])),
-            ("distill.envs", int(8)),
-            ("distill.steps_per_iteration", int(8)),
-            ("distill.history", int(3)),
             ("distill.odometry", toml::Value::String("measured".into())),
         ],
     );
-    let out = tmp.join("student");
-    let r = warl(
-        &args(&[
-            "distill",
-            "--teacher",
-            &hurdle().display().to_string(),
-            "--task",
-            &hurdle().join("task.toml").display().to_string(),
-            "--config",
-            &cfg.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "--iterations",
-            "2",
-            "--no-progress",
-        ]),
-        tmp.path(),
-        Duration::from_secs(120),
-    );
-    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
     let meta = read_json(&out.join("student.json"));
     assert_eq!(meta["dims"]["estimate_dim"], 3, "{meta}");
     assert_eq!(meta["config"]["odometry"], "measured", "{meta}");
-    let r = warl(
-        &args(&[
-            "eval",
-            "--checkpoint",
-            &out.display().to_string(),
-            "--task",
-            &hurdle().join("task.toml").display().to_string(),
-            "--robot",
-            "go2",
-            "--episodes",
-            "2",
-            "--envs",
-            "2",
-            "--json",
-        ]),
-        tmp.path(),
-        Duration::from_secs(120),
-    );
-    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
     let log = std::fs::read_to_string(out.join("distill.jsonl")).unwrap();
     let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
     assert!(
@@ -247,62 +258,16 @@ fn a_student_with_a_measured_velocity_runs_in_tract_as_in_warl() {
     // after its command; distilled, evaluated, and exported with a third input that tract
     // must feed to the policy as warl does.
     let tmp = TempDir::new("export-velocity");
-    let int = |v: i64| toml::Value::Integer(v);
-    let cfg = train_config(
-        tmp.path(),
-        "distill.toml",
+    let out = distill_and_eval(
+        &tmp,
         &[
             ("distill.measured_velocity", toml::Value::Boolean(true)),
             ("distill.observation_noise", toml::Value::Float(1.0)),
-            ("distill.hidden", toml::Value::Array(vec![int(32)])),
-            ("distill.envs", int(8)),
-            ("distill.steps_per_iteration", int(8)),
-            ("distill.history", int(3)),
         ],
     );
-    let out = tmp.join("student");
-    let task = hurdle().join("task.toml").display().to_string();
-    let r = warl(
-        &args(&[
-            "distill",
-            "--teacher",
-            &hurdle().display().to_string(),
-            "--task",
-            &task,
-            "--config",
-            &cfg.display().to_string(),
-            "--out",
-            &out.display().to_string(),
-            "--iterations",
-            "2",
-            "--no-progress",
-        ]),
-        tmp.path(),
-        Duration::from_secs(120),
-    );
-    assert!(r.status.success(), "distill failed:\n{}", r.stderr);
     let meta = read_json(&out.join("student.json"));
     assert_eq!(meta["dims"]["velocity_dim"], 3, "{meta}");
     assert_eq!(meta["dims"]["estimate_dim"], 0, "{meta}");
-    let r = warl(
-        &args(&[
-            "eval",
-            "--checkpoint",
-            &out.display().to_string(),
-            "--task",
-            &task,
-            "--robot",
-            "go2",
-            "--episodes",
-            "2",
-            "--envs",
-            "2",
-            "--json",
-        ]),
-        tmp.path(),
-        Duration::from_secs(120),
-    );
-    assert!(r.status.success(), "eval failed:\n{}", r.stderr);
     let (onnx, s) = export(&tmp, &out, "velocity");
     assert_eq!(
         s["input_names"],
