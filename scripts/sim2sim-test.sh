@@ -78,6 +78,20 @@ do = max(abs(a - b) for a, b in zip(r[0]["o_prop"], m[0]["o_prop"]))
 print(f"teacher step 0: q_ref {dq:.4f} rad apart, o_prop {do:.4f} apart")
 assert do < 0.05 and dq < 0.05, (dq, do)
 PY
+# The same rapier episode's joint targets replayed open loop in MuJoCo (`--cross-check
+# --replay`): it starts where the cross-check does, and a stand stays within the tolerance.
+bash scripts/sim2sim.sh --task "$tmp/stay.toml" --robot go2 --cross-check --replay "$tmp/rapier.jsonl" \
+    --json > "$tmp/replay.json"
+python3 - "$tmp/replay.json" "$tmp/rapier.jsonl" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+(r,) = d["cross_check"]
+n = sum(1 for l in open(sys.argv[2]) if l.startswith("{"))
+assert r["name"].startswith("replay") and len(r["max_abs_diff_m_per_25_steps"]) == -(-n // 25), r
+assert abs(r["mujoco_start_height_m"] - r["rapier_start_height_m"]) < 0.02, r
+assert d["ok"] and r["mean_abs_joint_diff_rad"] < 0.1, r
+print(f"replayed stand: max |dz| {r['max_abs_diff_m']:.4f} m over {n} steps")
+PY
 # (4) The student beside its teacher, the teacher acting, in one goal episode from rest in each
 # engine: both traces must hold everything the student read (scripts/python/input_swap.py
 # recomputes its actions from them: o_prop history and command) and the teacher's label.
@@ -112,5 +126,39 @@ python3 - "$tmp/velocity.json" <<'PY'
 import json, sys
 d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 assert d["episodes"] == 2 and 0.0 <= d["success_rate"] <= 1.0, d
+PY
+# Its traces in both engines carry the velocity it read: input_swap.py recomputes its actions
+# from them (a missing or wrong velocity shows as a recomputation error) and swaps it.
+"$WARL_BIN" eval --checkpoint "$tmp/velocity" --task "$tmp/rest.toml" --robot go2 --episodes 1 \
+    --envs 1 --teacher "$run" --teacher-acts --trace "$tmp/rapier-velocity.jsonl" --json > /dev/null
+bash scripts/sim2sim.sh --policy "$tmp/velocity.onnx" --task "$tmp/rest.toml" --robot go2 \
+    --episodes 1 --teacher "$tmp/pi_j.onnx" --teacher-acts --trace "$tmp/mujoco-velocity.jsonl" \
+    --json > /dev/null
+target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy "$tmp/velocity.onnx" \
+    --steps 50 --json "$tmp/rapier-velocity.jsonl" "$tmp/mujoco-velocity.jsonl" > "$tmp/swap-velocity.json"
+python3 - "$tmp/swap-velocity.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read())
+for engine, row in d["engines"].items():
+    assert row["recomputed_max_abs_diff"] < 1e-3, (engine, row["recomputed_max_abs_diff"])
+    assert "base_velocity" in row["swapped"], row["swapped"].keys()
+assert "base_velocity" in d["mean_abs_input_difference"], d["mean_abs_input_difference"].keys()
+print("velocity student: traces recompute in both engines;", {k: round(v[0], 3) for k, v in d["mean_abs_input_difference"].items()})
+PY
+# (6) Rotor inertia: the Go2 with MJCF armature 0.01 on every joint and multibody joints (the
+# only rapier joints that model it); rapier and MuJoCo (1 ms) agree on the scripted
+# crouch-and-jump within the tolerance.
+sed 's|<joint type="hinge" axis="0 1 0"/>|<joint type="hinge" axis="0 1 0" armature="0.01"/>|' \
+    configs/robots/go2.xml > "$tmp/go2-armature.xml"
+grep -q 'armature="0.01"' "$tmp/go2-armature.xml"
+sed -e 's|^mjcf = "go2.xml"|mjcf = "go2-armature.xml"|' configs/robots/go2.toml > "$tmp/go2-armature.toml"
+echo 'joint_model = "multibody"' >> "$tmp/go2-armature.toml"
+"$WARL_BIN" scene --task hurdle-jump --robot "$tmp/go2-armature.toml" --open-loop > "$tmp/armature-scene.json"
+grep -q 'armature=\\"0.01\\"' "$tmp/armature-scene.json"
+bash scripts/sim2sim.sh --scene "$tmp/armature-scene.json" --cross-check --substeps 5 --json | tee "$tmp/armature.json"
+python3 - "$tmp/armature.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+assert d["ok"], d
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

@@ -10,11 +10,13 @@
 #                      [--trace first-episode.jsonl] [--episodes-out per-episode.jsonl]
 #                      [--teacher pi_j.onnx]  (a student beside its teacher: imitation error)
 #                      [--noslip-iterations N] [--contact-timeconst S]
-#                      [--substeps K]
+#                      [--substeps K] [--armature A]
 #   scripts/sim2sim.sh --policy P.onnx --task hurdle-jump --robot go2 --episodes N
 #   (P.onnx: a student, or a run's joint policy pi_j: a teacher, on goal tasks, fed the
 #   privileged o_priv MuJoCo's state gives: a diagnosis, not a deployable policy)
 #   scripts/sim2sim.sh --scene S.json --cross-check [--json]   # exit 1: base heights differ
+#   scripts/sim2sim.sh --task T --robot R --cross-check --replay trace.jsonl [--json]
+#   (a `warl eval --trace` episode from rest, its q_ref replayed open loop in MuJoCo)
 #
 # Without --scene, `--task T --robot R` run `${WARL_BIN:-target/release/warl} scene --task T
 # --robot R --open-loop` into a temporary file. Relative paths are the caller's.

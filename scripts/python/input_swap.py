@@ -14,6 +14,9 @@ error most is where the engines' inputs part, as far as the student is concerned
 
     target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy student.onnx \\
         rapier.jsonl mujoco.jsonl [--steps 100] [--json]
+
+A `measured_velocity` student's base_velocity input is read from the traces too, and swapped
+like a segment.
 """
 import argparse
 import json
@@ -48,7 +51,8 @@ def load(path):
     cmd = np.array([r.get("command") or [] for r in rows], np.float32)
     label = np.array([r["teacher_actions"] for r in rows], np.float32)
     own = np.array([r["joint_actions"] for r in rows], np.float32)
-    return o, cmd, label, own
+    vel = np.array([r.get("base_velocity") or [] for r in rows], np.float32)
+    return o, cmd, label, own, vel
 
 
 def main():
@@ -84,34 +88,43 @@ def main():
         both = ((t >= m) & (y >= m)) | ((t <= -m) & (y <= -m))
         return np.where(both, 0.0, y - np.clip(t, -m, m)) ** 2
 
-    def error(o, cmd, label):
+    if "base_velocity" in names and any(t[4].shape[1] != 3 for t in traces.values()):
+        sys.exit("the student reads base_velocity; a trace lacks it (trace with this warl)")
+
+    def error(o, cmd, label, vel):
         feeds = {"o_prop_history": o[idx]}
         if "command" in names:
             feeds["command"] = cmd[:steps]
+        if "base_velocity" in names:
+            feeds["base_velocity"] = vel[:steps]
         y = sess.run(["actions"], feeds)[0]
         e = sq_err(y, label[:steps])
         return [float(e[lo:lo + WINDOW].mean()) for lo in range(0, steps, WINDOW)], y
 
     report = {"steps": steps, "window_steps": WINDOW, "engines": {}}
     for here, there in (("rapier", "mujoco"), ("mujoco", "rapier")):
-        o, cmd, label, own = traces[here]
-        o2, cmd2, _, _ = traces[there]
-        base, y = error(o, cmd, label)
+        o, cmd, label, own, vel = traces[here]
+        o2, cmd2, _, _, vel2 = traces[there]
+        base, y = error(o, cmd, label, vel)
         row = {"own_inputs": base,
                "recomputed_max_abs_diff": float(np.abs(y - own[:steps]).max()),
                "swapped_from": there, "swapped": {}}
-        for name, s in segs + [("command", None)]:
+        for name, s in segs + [("command", None), ("base_velocity", None)]:
             if name == "phase_variable":
                 continue
-            oo, cc = o.copy(), cmd.copy()
-            if s is None:
+            oo, cc, vv = o.copy(), cmd.copy(), vel.copy()
+            if name == "command":
                 if cmd.shape[1] == 0:
                     continue
                 cc[:steps] = cmd2[:steps]
+            elif name == "base_velocity":
+                if "base_velocity" not in names:
+                    continue
+                vv[:steps] = vel2[:steps]
             else:
                 oo[:steps, s] = o2[:steps, s]
-            row["swapped"][name], _ = error(oo, cc, label)
-        row["swapped"]["all"], _ = error(o2, cmd2, label)
+            row["swapped"][name], _ = error(oo, cc, label, vv)
+        row["swapped"]["all"], _ = error(o2, cmd2, label, vel2)
         report["engines"][here] = row
     # Where each segment itself parts: mean |difference| per window, raw units.
     diff = {}
@@ -121,6 +134,9 @@ def main():
     if traces["rapier"][1].shape[1]:
         d = np.abs(traces["rapier"][1][:steps] - traces["mujoco"][1][:steps]).mean(axis=1)
         diff["command"] = [float(d[lo:lo + WINDOW].mean()) for lo in range(0, steps, WINDOW)]
+    if traces["rapier"][4].shape[1]:
+        d = np.abs(traces["rapier"][4][:steps] - traces["mujoco"][4][:steps]).mean(axis=1)
+        diff["base_velocity"] = [float(d[lo:lo + WINDOW].mean()) for lo in range(0, steps, WINDOW)]
     report["mean_abs_input_difference"] = diff
     # Each engine's own size of each segment (RMS per window): where one engine's motion is
     # larger or does not settle.
@@ -139,7 +155,7 @@ def main():
         row["max_abs_diff_teacher_actions"] = float(np.abs(traces["rapier"][2][k]
                                                            - traces["mujoco"][2][k]).max())
         for engine in ("rapier", "mujoco"):
-            _, _, label, own = traces[engine]
+            _, _, label, own, _ = traces[engine]
             row[f"error_{engine}"] = float(sq_err(own[k], label[k]).mean())
         first.append(row)
     report["first_steps"] = first

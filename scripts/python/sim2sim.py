@@ -2,14 +2,15 @@
 
     sim2sim.py --policy P.onnx --scene S.json --episodes N [--seed S] [--json]
                [--video out.mp4] [--filmstrip out.png] [--envs-note] [--friction max|rapier]
-    sim2sim.py --scene S.json --cross-check [--json]
+    sim2sim.py --scene S.json --cross-check [--replay trace.jsonl] [--json]
 
 The scene (`warl-scene-v1`) carries everything warl runs a task with: the robot MJCF, gains
 and limits, the physics and action parameters, the task's rules and the terrain as boxes. This
 file rebuilds the episode loop of sim/src/env.rs (EnvSpec::new, Env::reset, Env::step) and the
 observation and success rule of sim/src/task.rs on MuJoCo, so that the only thing that
 changes is the physics engine. `--cross-check` replays the scene's open-loop joint-target
-scripts and compares MuJoCo's base height with rapier's, step by step.
+scripts and compares MuJoCo's base height with rapier's, step by step; with `--replay` it
+replays a learned episode's joint targets (`warl eval --trace`, from rest) the same way.
 
 Errors a user can cause (a missing file, a scene of another format, a policy that does not fit
 the scene) end with one line on stderr and exit status 2, not a traceback.
@@ -195,7 +196,7 @@ class World:
     """The compiled scene, its index maps, the PD law and the settled episode-start snapshot."""
 
     def __init__(self, scene, friction_rule="max", contact_timeconst=None, noslip_iterations=0,
-                 substeps=1, limit_timeconst=None):
+                 substeps=1, limit_timeconst=None, armature=None):
         self.scene = scene
         self.substeps = substeps
         r, sim = scene["robot"], scene["sim"]
@@ -203,7 +204,7 @@ class World:
         self.friction_rule = friction_rule
         self.model, self.contact_friction = self._compile(scene, friction_rule,
                                                           contact_timeconst, noslip_iterations,
-                                                          substeps, limit_timeconst)
+                                                          substeps, limit_timeconst, armature)
         m = self.model
         self.n = len(r["joints"])
         self.q_def = np.asarray(r["q_def"], float)
@@ -256,7 +257,7 @@ class World:
 
     @staticmethod
     def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0, substeps=1,
-                 limit_timeconst=None):
+                 limit_timeconst=None, armature=None):
         """MJCF + terrain boxes + a light. The robot's geoms collide with the terrain only.
         Returns the model and the robot-terrain friction coefficients in effect (MuJoCo's and
         rapier's, one per distinct robot geom friction)."""
@@ -281,6 +282,13 @@ class World:
             for j in spec.joints:
                 if j.type == mujoco.mjtJoint.mjJNT_HINGE:
                     j.solref_limit = [limit_timeconst, 1.0]
+        if armature is not None:
+            # Reflected rotor inertia on every hinge, in place of the MJCF's (warl's robot
+            # files have none; Menagerie's Go2 has 0.01): how much a policy relies on
+            # weightless joints (results/sim2sim/README.md, "Rotor inertia").
+            for j in spec.joints:
+                if j.type == mujoco.mjtJoint.mjJNT_HINGE:
+                    j.armature = armature
         spec.visual.global_.offwidth = max(640, RENDER_W)
         spec.visual.global_.offheight = max(480, RENDER_H)
         robot_frictions = set()
@@ -762,6 +770,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                        "joint_actions": actions[0].tolist()}
                 if not policy.teacher:
                     row["command"] = cmd[0].tolist()
+                    if policy.velocity:
+                        row["base_velocity"] = vel[0].tolist()
                 if imitation is not None:
                     row["teacher_actions"] = imitation.last_actions[0].tolist()
                 trace.append(row)
@@ -896,6 +906,7 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "friction_rule": args.friction,
         "contact_timeconst_s": args.contact_timeconst,
         "limit_timeconst_s": args.limit_timeconst,
+        "armature": args.armature,
         "noslip_iterations": args.noslip_iterations,
         "substeps": args.substeps,
         "contact_friction": world.contact_friction,
@@ -966,6 +977,31 @@ def render(world, frames, video, filmstrip, fps):
 # Commands.
 
 
+def trace_script(path, world):
+    """`--replay`: a `warl eval --trace` episode's joint targets as an open-loop script, with
+    rapier's base heights and joint positions (o_prop holds q - q_def) to compare. The episode
+    should start where the cross-check does (from rest, no start noise: the settled stand);
+    `rapier_start_height_m` against `mujoco_start_height_m` says whether it did."""
+    try:
+        rows = [json.loads(line) for line in open(path) if line.startswith("{")]
+    except (OSError, ValueError) as e:
+        raise UserError(f"--replay {path}: {e}") from e
+    if not rows:
+        raise UserError(f"--replay {path}: no trace rows (write one with `warl eval --trace`)")
+    nj = len(world.q_def)
+    for k, r in enumerate(rows):
+        for key in ("joint_targets", "base_height_m", "o_prop"):
+            if key not in r:
+                raise UserError(f"--replay {path}: row {k} has no `{key}`")
+        if len(r["joint_targets"]) != nj or len(r["o_prop"]) < 6 + nj:
+            raise UserError(f"--replay {path}: row {k} is not for a robot with {nj} joints")
+    return {"name": f"replay {os.path.basename(path)}",
+            "q_ref": [r["joint_targets"] for r in rows],
+            "base_height": [r["base_height_m"] for r in rows],
+            "q": [(np.asarray(r["o_prop"][6:6 + nj], float) + world.q_def).tolist()
+                  for r in rows]}
+
+
 def cross_check(world, scene):
     """The scene's open-loop scripts (`warl scene --open-loop`) from the settled start, no
     noise: MuJoCo's base height at the start of each policy step against rapier's."""
@@ -998,10 +1034,16 @@ def cross_check(world, scene):
             raise UserError(f"open-loop script `{s['name']}`: {len(s['q_ref'])} q_ref rows "
                             f"but {len(rp)} base heights")
         diff = np.abs(mj - rp)
+        apart = np.flatnonzero(diff > CROSS_CHECK_TOL_M)
         rows.append({
             "name": s["name"],
             "max_abs_diff_m": float(diff.max()),
             "mean_abs_diff_m": float(diff.mean()),
+            # Where they part: the largest |dz| in each 25-step window, and the first step
+            # past the tolerance (null: never).
+            "max_abs_diff_m_per_25_steps": [float(diff[k:k + 25].max())
+                                            for k in range(0, len(diff), 25)],
+            "first_step_apart": int(apart[0]) if len(apart) else None,
             "mujoco_peak_m": float(mj.max()),
             "rapier_peak_m": float(rp.max()),
             "mujoco_start_height_m": float(mj[0]),
@@ -1042,6 +1084,9 @@ def parse_args(argv):
                    help="add to the output how the MuJoCo environment differs from warl's")
     p.add_argument("--cross-check", action="store_true",
                    help="compare the scene's open-loop scripts with rapier instead of a policy")
+    p.add_argument("--replay", help="with --cross-check: replay this `warl eval --trace` "
+                                    "episode's joint targets open loop instead of the scene's "
+                                    "scripts (where a learned motion's physics part)")
     p.add_argument("--friction", choices=["max", "rapier"], default="max",
                    help="terrain friction: MuJoCo's max rule (default) or rapier's average")
     p.add_argument("--contact-timeconst", type=float, default=None,
@@ -1053,6 +1098,9 @@ def parse_args(argv):
     p.add_argument("--noslip-iterations", type=int, default=0,
                    help="MuJoCo noslip solver iterations (default 0, MuJoCo's): no tangential "
                         "creep of loaded contacts, as rapier's friction")
+    p.add_argument("--armature", type=float, default=None,
+                   help="set MuJoCo's armature (reflected rotor inertia, kg m^2) on every hinge "
+                        "(default: the MJCF's; warl's robot files have none): a diagnosis")
     p.add_argument("--substeps", type=int, default=1,
                    help="MuJoCo steps per warl physics step dt, under the torque the PD law "
                         "computed at its start (default 1: MuJoCo's timestep is dt)")
@@ -1071,12 +1119,16 @@ def parse_args(argv):
     p.add_argument("--batch", type=int, default=50,
                    help="episodes stepped together (one policy call per step for all)")
     a = p.parse_args(argv)
+    if a.replay and not a.cross_check:
+        p.error("--replay needs --cross-check")
     if not a.cross_check and not a.policy:
         p.error("--policy is required (or --cross-check)")
     if a.episodes < 1 or a.batch < 1:
         p.error("--episodes and --batch must be at least 1")
     if a.contact_timeconst is not None and not a.contact_timeconst > 0:
         p.error("--contact-timeconst must be > 0")
+    if a.armature is not None and not a.armature >= 0:
+        p.error("--armature must be >= 0")
     if a.limit_timeconst is not None and not a.limit_timeconst > 0:
         p.error("--limit-timeconst must be > 0")
     if a.substeps < 1:
@@ -1092,7 +1144,9 @@ def main(argv):
     scene = load_scene(args.scene)
     if args.cross_check:
         world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                      args.substeps, args.limit_timeconst)
+                      args.substeps, args.limit_timeconst, args.armature)
+        if args.replay:
+            scene = {**scene, "open_loop": [trace_script(args.replay, world)]}
         out = cross_check(world, scene)
         out["friction_rule"] = args.friction
         out["noslip_iterations"] = args.noslip_iterations
@@ -1121,7 +1175,7 @@ def main(argv):
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
     world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                  args.substeps, args.limit_timeconst)
+                  args.substeps, args.limit_timeconst, args.armature)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)

@@ -8,7 +8,7 @@ use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 use std::time::Instant;
 
-use crate::config::{EnvConfig, JointModel};
+use crate::config::EnvConfig;
 use crate::env::VecEnv;
 use crate::SimError;
 
@@ -37,10 +37,7 @@ pub fn bench_sim(
 ) -> Result<SimBenchReport, SimError> {
     let decimation = cfg.sim.decimation as f64;
     let solver_iterations = cfg.sim.solver_iterations;
-    let joint_model = match cfg.sim.joint_model {
-        JointModel::Impulse => "impulse",
-        JointModel::Multibody => "multibody",
-    };
+    let joint_model = cfg.sim.joint_model.name();
     let mut env = VecEnv::new(cfg, envs, threads, 0, false)?;
     let nj = env.num_joints();
     let spec = env.spec.clone();

@@ -23,6 +23,16 @@ pub enum JointModel {
     Impulse,
 }
 
+impl JointModel {
+    /// The name configs and reports spell it with.
+    pub fn name(self) -> &'static str {
+        match self {
+            JointModel::Multibody => "multibody",
+            JointModel::Impulse => "impulse",
+        }
+    }
+}
+
 /// Physics and action parameters shared by every task (`configs/sim.toml`).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -92,6 +102,10 @@ pub struct RobotConfig {
     /// heavy body need more with impulse joints.
     #[serde(default)]
     pub solver_iterations: Option<usize>,
+    /// Joint model this robot needs (overrides `configs/sim.toml`): rapier models MJCF
+    /// `<joint armature>` (reflected rotor inertia) with multibody joints only.
+    #[serde(default)]
+    pub joint_model: Option<JointModel>,
     /// The MJCF document, filled in by the loader.
     #[serde(skip)]
     pub mjcf_text: String,
@@ -531,6 +545,9 @@ impl EnvConfig {
         if let Some(n) = robot.solver_iterations {
             sim.solver_iterations = n;
             sim.validate()?;
+        }
+        if let Some(m) = robot.joint_model {
+            sim.joint_model = m;
         }
         Ok(Self {
             sim,

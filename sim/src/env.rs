@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::math::{Rotation, Vector};
 use rayon::prelude::*;
 
-use crate::config::{EnvConfig, JointModel, TaskKind};
+use crate::config::{EnvConfig, TaskKind};
 use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
 use crate::randomization::EpisodePhysics;
 use crate::task::{self, Failure, RobotState, Target};
@@ -39,13 +39,6 @@ impl EnvSpec {
         cfg.sim.validate()?;
         cfg.robot.validate()?;
         cfg.task.validate()?;
-        if cfg.task.reset_velocity_noise_m_s > 0.0 && cfg.sim.joint_model != JointModel::Impulse {
-            return Err(SimError::Invalid {
-                file: "task".into(),
-                field: "reset_velocity_noise_m_s".into(),
-                reason: "needs sim.joint_model = impulse (a multibody keeps its velocities in joint coordinates)".into(),
-            });
-        }
         let terrain = Terrain::new(&cfg.task.terrain)?;
         let q_def = cfg.robot.q_def.clone();
         let mut rw = RobotWorld::build(&cfg.robot, &cfg.sim, &terrain, &q_def)?;

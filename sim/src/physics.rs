@@ -491,12 +491,29 @@ impl RobotWorld {
         torso.add_torque(wrench_world.torque, true);
     }
 
-    /// Adds `v` to the linear velocity of every robot body (impulse joints: each link is
-    /// its own rigid body, so this is a rigid motion of the whole robot).
+    /// Adds `v` to the linear velocity of every robot body: a rigid motion of the whole
+    /// robot. With impulse joints each link is its own rigid body. A multibody keeps its
+    /// velocities in joint coordinates and writes the links' from them at each step: there
+    /// the robot's rigid motion is its root's free joint, whose first three generalised
+    /// velocities are the root's linear velocity in the world frame.
     pub fn add_linvel(&mut self, v: Vector) {
         for b in &self.handles.bodies {
             let rb = &mut self.world.bodies[*b];
             rb.set_linvel(rb.linvel() + v, true);
+        }
+        let joints = &mut self.world.multibody_joints;
+        let root = joints
+            .rigid_body_link(self.handles.torso)
+            .map(|l| (l.multibody, l.id));
+        if let Some((index, link)) = root {
+            if let Some(mb) = joints.get_multibody_mut(index) {
+                if mb.ndofs() >= 6 && link == 0 {
+                    let mut gv = mb.generalized_velocity_mut();
+                    gv[0] += v.x;
+                    gv[1] += v.y;
+                    gv[2] += v.z;
+                }
+            }
         }
     }
 

@@ -300,10 +300,18 @@ fn replay_feedback_blends_saved_and_policy_wrench() {
 /// `reset_velocity_noise_m_s`: every reset gives the whole robot one horizontal velocity
 /// within the bound on top of the settled snapshot's (a rigid motion: the momentum grows by
 /// m dv, the joint rates do not change), different per env and per episode; 0 leaves the
-/// snapshot as it is; a multibody robot is refused.
+/// snapshot as it is. Impulse and multibody joints alike (a multibody's velocities live in
+/// its joint coordinates: the push goes to its root's free joint).
 #[test]
 fn reset_velocity_noise_is_a_bounded_rigid_push() {
-    let c0 = EnvConfig::load("go2", "reach").unwrap();
+    for model in [JointModel::Impulse, JointModel::Multibody] {
+        rigid_push(model);
+    }
+}
+
+fn rigid_push(model: JointModel) {
+    let mut c0 = EnvConfig::load("go2", "reach").unwrap();
+    c0.sim.joint_model = model;
     let mut c = c0.clone();
     c.task.reset_velocity_noise_m_s = 0.5;
     let spec = EnvSpec::new(c.clone()).unwrap();
@@ -383,16 +391,9 @@ fn reset_velocity_noise_is_a_bounded_rigid_push() {
     let along = (moved - moved0).x;
     assert!(
         along * v.x > 0.0 && along.abs() <= v.x.abs() * t + 0.01,
-        "moved {moved:?} (at rest {moved0:?}) in {t} s with v {v:?}"
+        "{model:?}: moved {moved:?} (at rest {moved0:?}) in {t} s with v {v:?}"
     );
-    // Multibody robots cannot take it; out-of-range values are refused by name.
-    let mut mb = c.clone();
-    mb.sim.joint_model = JointModel::Multibody;
-    let err = EnvSpec::new(mb).err().expect("multibody accepted");
-    assert!(
-        err.to_string().contains("reset_velocity_noise_m_s"),
-        "{err}"
-    );
+    // Out-of-range values are refused by name.
     let mut big = c;
     big.task.reset_velocity_noise_m_s = 9.0;
     let err = EnvSpec::new(big).err().expect("9 m/s accepted");
@@ -724,4 +725,55 @@ fn go2_can_stand_on_the_two_footholds() {
         (z - z0).abs() < 0.05,
         "the base sank or rose: {z0} -> {z} m"
     );
+}
+
+/// A robot file's `joint_model` overrides configs/sim.toml, and with multibody joints its
+/// MJCF `<joint armature>` (reflected rotor inertia) is real inertia: the same PD step spins a
+/// loaded calf up more slowly than without it (2.50 against 2.97 rad/s after 20 ms at 0.01). A value that is no joint model is refused by name.
+#[test]
+fn a_robot_file_can_ask_for_multibody_joints_and_armature() {
+    let dir = std::env::temp_dir().join(format!("warl-armature-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let robots = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/robots");
+    let xml = std::fs::read_to_string(format!("{robots}/go2.xml")).unwrap();
+    let hinge = r#"<joint type="hinge" axis="0 1 0"/>"#;
+    assert!(xml.contains(hinge), "go2.xml's default joint changed");
+    let toml = std::fs::read_to_string(format!("{robots}/go2.toml")).unwrap();
+    let write = |name: &str, armature: &str, extra: &str| {
+        let x = xml.replace(
+            hinge,
+            &hinge.replace("/>", &format!(" armature=\"{armature}\"/>")),
+        );
+        std::fs::write(dir.join(format!("{name}.xml")), x).unwrap();
+        let t = toml.replace("mjcf = \"go2.xml\"", &format!("mjcf = \"{name}.xml\""));
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(&path, format!("{t}\n{extra}\n")).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let heavy = write("heavy", "0.01", "joint_model = \"multibody\"");
+    let light = write("light", "0", "joint_model = \"multibody\"");
+    let calf_rate = |robot: &str| {
+        let c = EnvConfig::load(robot, "reach").unwrap();
+        assert_eq!(c.sim.joint_model, JointModel::Multibody, "{robot}");
+        let spec = EnvSpec::new(c).unwrap();
+        let mut env = Env::new(&spec, 0, 1);
+        let mut q_ref = spec.cfg.robot.q_def.clone();
+        q_ref[2] += 0.5; // FL calf
+        env.simulate(&spec, &q_ref, Wrench::ZERO);
+        let n = spec.num_joints();
+        let (mut q, mut qd) = (vec![0.0; n], vec![0.0; n]);
+        env.rw.joint_state(&mut q, &mut qd);
+        qd[2]
+    };
+    let (h, l) = (calf_rate(&heavy), calf_rate(&light));
+    assert!(
+        l > 0.0 && h > 0.0 && h < 0.9 * l,
+        "calf rate with armature {h} rad/s, without {l}"
+    );
+    let bad = write("bad", "0", "joint_model = \"rigid\"");
+    let err = EnvConfig::load(&bad, "reach")
+        .err()
+        .expect("rigid accepted");
+    assert!(err.to_string().contains("joint_model"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -259,6 +259,10 @@ pub struct TraceStep {
     /// p*; empty for pi_j): with `o_prop`, everything the student read.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub command: Vec<f32>,
+    /// A `measured_velocity` student's velocity input at this step (body frame, m/s; empty
+    /// for the others).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub base_velocity: Vec<f32>,
     /// Body-frame force (N) and torque (N m) applied during this step, after alpha (or the
     /// replay scale).
     pub force_n: [f32; 3],
@@ -333,6 +337,8 @@ struct EvalReport {
     reset_velocity_noise_m_s: f32,
     /// rapier solver iterations of this eval (the run's own unless --solver-iterations).
     solver_iterations: usize,
+    /// rapier's joint model of this eval (`configs/sim.toml`'s, or the robot file's).
+    joint_model: &'static str,
     /// --friction / --motor-strength / --contact-frequency / --contact-damping, when given.
     #[serde(skip_serializing_if = "Randomization::is_off")]
     randomization: Randomization,
@@ -593,6 +599,19 @@ impl Driver {
         }
     }
 
+    /// Robot `i`'s velocity input as a `measured_velocity` student reads it at the next
+    /// [`Driver::actions`] (empty for pi_j and the other students).
+    pub fn velocity(&self, i: usize) -> &[f32] {
+        match &self.kind {
+            DriverKind::Student { student, hist, .. } => {
+                let d = student.dims();
+                let at = i * d.input_dim() + d.history_dim() + d.command_dim;
+                &hist.rows()[at..at + d.velocity_dim]
+            }
+            DriverKind::Teacher { .. } => &[],
+        }
+    }
+
     fn teacher(a: &PolicyArgs, cfg: EnvConfig, n: usize, threads: usize) -> Result<(Self, VecEnv)> {
         let (model, norm, meta) = crate::load::policy(&a.checkpoint, "--checkpoint")?;
         let has_wrench = model.has_wrench();
@@ -823,10 +842,10 @@ fn episodes(
     while reports.len() < episodes || (trace.is_some() && !tracing_done) {
         let tracing = trace.is_some() && !tracing_done;
         // Read before `actions`, which borrows the driver (the command is the last observe's).
-        let command = if tracing {
-            driver.command(0).to_vec()
+        let (command, velocity) = if tracing {
+            (driver.command(0).to_vec(), driver.velocity(0).to_vec())
         } else {
-            Vec::new()
+            (Vec::new(), Vec::new())
         };
         let own = driver.actions(env)?;
         if let Some(s) = shadow.as_mut() {
@@ -842,6 +861,7 @@ fn episodes(
                 row.teacher_actions = s.teacher[..env.num_joints()].to_vec();
             }
             row.command = command;
+            row.base_velocity = velocity;
             t.push(row);
         }
         let out = env.step(actions)?;
@@ -917,6 +937,7 @@ fn trace_step(env: &VecEnv, action: &[f32], own: &[f32]) -> TraceStep {
         joint_actions: own[..nj].to_vec(),
         teacher_actions: Vec::new(),
         command: Vec::new(),
+        base_velocity: Vec::new(),
         force_n: [w[0], w[1], w[2]],
         torque_nm: [w[3], w[4], w[5]],
         base_height_m: e.rw.torso().translation().z,
@@ -943,6 +964,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes > 0, "--episodes: must be at least 1");
     let cfg = env_config(&a.policy)?;
     let solver_iterations = cfg.sim.solver_iterations;
+    let joint_model = cfg.sim.joint_model.name();
     let randomization = cfg.sim.randomization.clone();
     let noise = cfg.task.reset_velocity_noise_m_s;
     let kind = cfg.task.kind;
@@ -1024,6 +1046,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         stochastic: a_policy.stochastic,
         reset_velocity_noise_m_s: noise,
         solver_iterations,
+        joint_model,
         randomization,
         checkpoint_iteration: iteration,
         distill_iterations,
