@@ -145,20 +145,19 @@ for engine, row in d["engines"].items():
 assert "base_velocity" in d["mean_abs_input_difference"], d["mean_abs_input_difference"].keys()
 print("velocity student: traces recompute in both engines;", {k: round(v[0], 3) for k, v in d["mean_abs_input_difference"].items()})
 PY
-# (6) Rotor inertia: the Go2 with MJCF armature 0.01 on every joint and multibody joints (the
-# only rapier joints that model it); rapier and MuJoCo (1 ms) agree on the scripted
-# crouch-and-jump within the tolerance.
-sed 's|<joint type="hinge" axis="0 1 0"/>|<joint type="hinge" axis="0 1 0" armature="0.01"/>|' \
-    configs/robots/go2.xml > "$tmp/go2-armature.xml"
-grep -q 'armature="0.01"' "$tmp/go2-armature.xml"
-sed -e 's|^mjcf = "go2.xml"|mjcf = "go2-armature.xml"|' configs/robots/go2.toml > "$tmp/go2-armature.toml"
-echo 'joint_model = "multibody"' >> "$tmp/go2-armature.toml"
+# (6) Rotor inertia: the Go2 with `armature = 0.01` on every joint in its robot file and
+# multibody joints (the only rapier joints that model it); the scene passes it to MuJoCo, and
+# rapier and MuJoCo (1 ms) agree on the scripted crouch-and-jump within the tolerance.
+sed -e "s|^mjcf = \"go2.xml\"|mjcf = \"$root/configs/robots/go2.xml\"|" configs/robots/go2.toml > "$tmp/go2-armature.toml"
+printf 'joint_model = "multibody"\narmature = [%s0.01]\n' "$(printf '0.01, %.0s' $(seq 11))" >> "$tmp/go2-armature.toml"
 "$WARL_BIN" scene --task hurdle-jump --robot "$tmp/go2-armature.toml" --open-loop > "$tmp/armature-scene.json"
-grep -q 'armature=\\"0.01\\"' "$tmp/armature-scene.json"
 bash scripts/sim2sim.sh --scene "$tmp/armature-scene.json" --cross-check --substeps 5 --json | tee "$tmp/armature.json"
-python3 - "$tmp/armature.json" <<'PY'
+python3 - "$tmp/armature.json" "$tmp/armature-scene.json" <<'PY'
 import json, sys
 d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+scene = json.loads(open(sys.argv[2]).read())
+rotors = scene["robot"]["armature"]
+assert len(rotors) == 12 and all(abs(a - 0.01) < 1e-6 for a in rotors), rotors
 assert d["ok"], d
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

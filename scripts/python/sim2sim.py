@@ -282,9 +282,20 @@ class World:
             for j in spec.joints:
                 if j.type == mujoco.mjtJoint.mjJNT_HINGE:
                     j.solref_limit = [limit_timeconst, 1.0]
+        rotors = r.get("armature")
+        if rotors is not None:
+            # The robot file's `armature` (rapier: multibody joints), joint by joint.
+            if len(rotors) != len(r["joints"]):
+                raise UserError(f"robot `{r['name']}`: {len(rotors)} armature values for "
+                                f"{len(r['joints'])} joints")
+            for name, a in zip(r["joints"], rotors):
+                j = spec.joint(name)
+                if j is None:
+                    raise UserError(f"robot `{r['name']}`: joint `{name}` is not in the MJCF")
+                j.armature = float(a)
         if armature is not None:
-            # Reflected rotor inertia on every hinge, in place of the MJCF's (warl's robot
-            # files have none; Menagerie's Go2 has 0.01): how much a policy relies on
+            # --armature: reflected rotor inertia on every hinge, in place of the robot's
+            # (warl's Go2 has none; Menagerie's has 0.01): how much a policy relies on
             # weightless joints (results/sim2sim/README.md, "Rotor inertia").
             for j in spec.joints:
                 if j.type == mujoco.mjtJoint.mjJNT_HINGE:

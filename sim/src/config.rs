@@ -102,10 +102,15 @@ pub struct RobotConfig {
     /// heavy body need more with impulse joints.
     #[serde(default)]
     pub solver_iterations: Option<usize>,
-    /// Joint model this robot needs (overrides `configs/sim.toml`): rapier models MJCF
-    /// `<joint armature>` (reflected rotor inertia) with multibody joints only.
+    /// Joint model this robot needs (overrides `configs/sim.toml`): rapier models
+    /// armature (reflected rotor inertia) with multibody joints only.
     #[serde(default)]
     pub joint_model: Option<JointModel>,
+    /// Reflected rotor inertia per joint (kg m^2, in `joints` order; MuJoCo's `<joint
+    /// armature>`), replacing the MJCF's: a geared motor's rotor, which the link inertias
+    /// leave out. Needs multibody joints; `warl scene` passes it on to MuJoCo.
+    #[serde(default)]
+    pub armature: Option<Vec<f32>>,
     /// The MJCF document, filled in by the loader.
     #[serde(skip)]
     pub mjcf_text: String,
@@ -447,6 +452,22 @@ impl RobotConfig {
         }
         if self.kp.iter().chain(&self.kd).any(|x| *x < 0.0) {
             return Err(bad(f, "kp/kd", "gains must be >= 0"));
+        }
+        if let Some(a) = &self.armature {
+            if a.len() != n {
+                return Err(bad(
+                    f,
+                    "armature",
+                    format!("has {} entries but `joints` has {n}", a.len()),
+                ));
+            }
+            if a.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+                return Err(bad(
+                    f,
+                    "armature",
+                    "entries must be finite and >= 0 (kg m^2)",
+                ));
+            }
         }
         if !(self.z_star > 0.0 && self.z_star < 5.0) {
             return Err(bad(f, "z_star", "must be in (0, 5) m"));

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::math::{Rotation, Vector};
 use rayon::prelude::*;
 
-use crate::config::{EnvConfig, TaskKind};
+use crate::config::{EnvConfig, JointModel, TaskKind};
 use crate::physics::{Actuation, RobotHandles, RobotWorld, Snapshot};
 use crate::randomization::EpisodePhysics;
 use crate::task::{self, Failure, RobotState, Target};
@@ -39,6 +39,14 @@ impl EnvSpec {
         cfg.sim.validate()?;
         cfg.robot.validate()?;
         cfg.task.validate()?;
+        let rotors = cfg.robot.armature.iter().flatten().any(|a| *a > 0.0);
+        if rotors && cfg.sim.joint_model != JointModel::Multibody {
+            return Err(SimError::Invalid {
+                file: "robot".into(),
+                field: "armature".into(),
+                reason: "needs joint_model = \"multibody\" (rapier models rotor inertia in joint coordinates only)".into(),
+            });
+        }
         let terrain = Terrain::new(&cfg.task.terrain)?;
         let q_def = cfg.robot.q_def.clone();
         let mut rw = RobotWorld::build(&cfg.robot, &cfg.sim, &terrain, &q_def)?;

@@ -169,7 +169,7 @@ impl RobotWorld {
             disable_joint_motors: true,
             ..Default::default()
         };
-        let (mjcf, _model) = MjcfRobot::from_str(&robot.mjcf_text, options, ".")
+        let (mut mjcf, _model) = MjcfRobot::from_str(&robot.mjcf_text, options, ".")
             .map_err(|e| sim_err(format!("MJCF of robot `{}`: {e:#}", robot.name)))?;
         let keep = mjcf.clone();
         let total_mass: f32 = mjcf.bodies.iter().map(|b| b.mass).sum();
@@ -225,6 +225,11 @@ impl RobotWorld {
             })
             .collect();
 
+        if let Some(a) = &robot.armature {
+            for (&i, &a) in joint_idx.iter().zip(a) {
+                mjcf.joints[i].armature_per_dof = a;
+            }
+        }
         let inserted = match sim.joint_model {
             JointModel::Impulse => Inserted::Impulse(mjcf.insert_using_impulse_joints(
                 &mut world.bodies,

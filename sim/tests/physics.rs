@@ -728,8 +728,10 @@ fn go2_can_stand_on_the_two_footholds() {
 }
 
 /// A robot file's `joint_model` overrides configs/sim.toml, and with multibody joints its
-/// MJCF `<joint armature>` (reflected rotor inertia) is real inertia: the same PD step spins a
-/// loaded calf up more slowly than without it (2.50 against 2.97 rad/s after 20 ms at 0.01). A value that is no joint model is refused by name.
+/// `armature` (reflected rotor inertia) is real inertia: the same PD step spins a loaded calf
+/// up more slowly than without it (2.50 against 2.97 rad/s after 20 ms at 0.01). The MJCF's
+/// `<joint armature>` reaches rapier the same way. Armature with impulse joints, a wrong
+/// count, or a value that is no joint model are refused by name.
 #[test]
 fn a_robot_file_can_ask_for_multibody_joints_and_armature() {
     let dir = std::env::temp_dir().join(format!("warl-armature-{}", std::process::id()));
@@ -738,20 +740,18 @@ fn a_robot_file_can_ask_for_multibody_joints_and_armature() {
     let xml = std::fs::read_to_string(format!("{robots}/go2.xml")).unwrap();
     let hinge = r#"<joint type="hinge" axis="0 1 0"/>"#;
     assert!(xml.contains(hinge), "go2.xml's default joint changed");
+    std::fs::write(dir.join("go2.xml"), &xml).unwrap();
+    let heavy_xml = xml.replace(hinge, &hinge.replace("/>", " armature=\"0.01\"/>"));
+    std::fs::write(dir.join("go2-heavy.xml"), heavy_xml).unwrap();
     let toml = std::fs::read_to_string(format!("{robots}/go2.toml")).unwrap();
-    let write = |name: &str, armature: &str, extra: &str| {
-        let x = xml.replace(
-            hinge,
-            &hinge.replace("/>", &format!(" armature=\"{armature}\"/>")),
-        );
-        std::fs::write(dir.join(format!("{name}.xml")), x).unwrap();
-        let t = toml.replace("mjcf = \"go2.xml\"", &format!("mjcf = \"{name}.xml\""));
+    let write = |name: &str, mjcf: &str, extra: &str| {
+        let t = toml.replace("mjcf = \"go2.xml\"", &format!("mjcf = \"{mjcf}\""));
         let path = dir.join(format!("{name}.toml"));
         std::fs::write(&path, format!("{t}\n{extra}\n")).unwrap();
         path.to_str().unwrap().to_string()
     };
-    let heavy = write("heavy", "0.01", "joint_model = \"multibody\"");
-    let light = write("light", "0", "joint_model = \"multibody\"");
+    let multibody = "joint_model = \"multibody\"";
+    let rotors = format!("{multibody}\narmature = [{}]", ["0.01"; 12].join(", "));
     let calf_rate = |robot: &str| {
         let c = EnvConfig::load(robot, "reach").unwrap();
         assert_eq!(c.sim.joint_model, JointModel::Multibody, "{robot}");
@@ -765,15 +765,34 @@ fn a_robot_file_can_ask_for_multibody_joints_and_armature() {
         env.rw.joint_state(&mut q, &mut qd);
         qd[2]
     };
-    let (h, l) = (calf_rate(&heavy), calf_rate(&light));
+    let light = calf_rate(&write("light", "go2.xml", multibody));
+    let heavy = calf_rate(&write("heavy", "go2.xml", &rotors));
+    let heavy_mjcf = calf_rate(&write("heavy-mjcf", "go2-heavy.xml", multibody));
     assert!(
-        l > 0.0 && h > 0.0 && h < 0.9 * l,
-        "calf rate with armature {h} rad/s, without {l}"
+        light > 0.0 && heavy > 0.0 && heavy < 0.9 * light,
+        "calf rate with armature {heavy} rad/s, without {light}"
     );
-    let bad = write("bad", "0", "joint_model = \"rigid\"");
-    let err = EnvConfig::load(&bad, "reach")
-        .err()
-        .expect("rigid accepted");
-    assert!(err.to_string().contains("joint_model"), "{err}");
+    assert!(
+        (heavy - heavy_mjcf).abs() < 1e-4,
+        "the TOML's armature {heavy} and the MJCF's {heavy_mjcf} differ"
+    );
+    let refused = |extra: &str, field: &str| {
+        let r = write("bad", "go2.xml", extra);
+        let err = EnvConfig::load(&r, "reach")
+            .and_then(EnvSpec::new)
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {extra}"));
+        assert!(err.to_string().contains(field), "{extra}: {err}");
+    };
+    refused("joint_model = \"rigid\"", "joint_model");
+    refused(
+        &format!("armature = [{}]", ["0.01"; 12].join(", ")),
+        "armature",
+    );
+    refused(&format!("{multibody}\narmature = [0.01]"), "armature");
+    refused(
+        &format!("{multibody}\narmature = [{}]", ["-0.01"; 12].join(", ")),
+        "armature",
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -113,6 +113,8 @@ pub fn scene_json(robot: &str, task: &str) -> Result<serde_json::Value> {
             "z_star": r.z_star, "kp": r.kp, "kd": r.kd,
             "torque_limits": r.torque_limits, "velocity_limits": r.velocity_limits,
             "mjcf_text": r.mjcf_text,
+            // Reflected rotor inertia per joint (kg m^2), replacing the MJCF's; null: the MJCF's.
+            "armature": r.armature,
         },
         "sim": {
             "dt": s.dt, "decimation": s.decimation, "policy_dt": s.policy_dt(),
