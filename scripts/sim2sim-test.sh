@@ -147,7 +147,7 @@ print("velocity student: traces recompute in both engines;", {k: round(v[0], 3) 
 PY
 # (6) Rotor inertia: the Go2 with `armature = 0.01` on every joint in its robot file and
 # multibody joints (the only rapier joints that model it); the scene passes it to MuJoCo, and
-# rapier and MuJoCo (1 ms) agree on the scripted crouch-and-jump within the tolerance.
+# rapier and MuJoCo (1 ms) agree on the scripted crouch-and-jump within the tolerance, joints too.
 sed -e "s|^mjcf = \"go2.xml\"|mjcf = \"$root/configs/robots/go2.xml\"|" configs/robots/go2.toml > "$tmp/go2-armature.toml"
 printf 'joint_model = "multibody"\narmature = [%s0.01]\n' "$(printf '0.01, %.0s' $(seq 11))" >> "$tmp/go2-armature.toml"
 "$WARL_BIN" scene --task hurdle-jump --robot "$tmp/go2-armature.toml" --open-loop > "$tmp/armature-scene.json"
@@ -159,5 +159,8 @@ scene = json.loads(open(sys.argv[2]).read())
 rotors = scene["robot"]["armature"]
 assert len(rotors) == 12 and all(abs(a - 0.01) < 1e-6 for a in rotors), rotors
 assert d["ok"], d
+# The joints follow too: 0.085 rad apart with the rotors in both engines, 0.163 if MuJoCo's had none.
+(jump,) = [r for r in d["cross_check"] if r["name"] == "crouch_jump"]
+assert jump["max_abs_joint_diff_rad"] < 0.12, jump
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"
