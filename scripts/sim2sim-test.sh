@@ -97,13 +97,19 @@ PY
 # recomputes its actions from them: o_prop history and command) and the teacher's label.
 sed -e 's/^stay_probability.*/stay_probability = 0.0/' \
     -e 's/^reset_velocity_noise_m_s.*/reset_velocity_noise_m_s = 0.0/' "$run/task.toml" > "$tmp/rest.toml"
-"$WARL_BIN" eval --checkpoint "$run/student" --task "$tmp/rest.toml" --robot go2 --episodes 1 \
-    --envs 1 --teacher "$run" --teacher-acts --trace "$tmp/rapier-student.jsonl" --json > /dev/null
-bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$tmp/rest.toml" --robot go2 \
-    --episodes 1 --teacher "$tmp/pi_j.onnx" --teacher-acts --trace "$tmp/mujoco-student.jsonl" \
-    --json > /dev/null
-target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy "$tmp/student.onnx" \
-    --steps 50 --json "$tmp/rapier-student.jsonl" "$tmp/mujoco-student.jsonl" | tee "$tmp/swap.json"
+# swap_traces STUDENT_DIR STUDENT.onnx NAME: one traced episode per engine, the teacher acting,
+# then input_swap.py on the two traces into $tmp/NAME.json.
+swap_traces() {
+    "$WARL_BIN" eval --checkpoint "$1" --task "$tmp/rest.toml" --robot go2 --episodes 1 \
+        --envs 1 --teacher "$run" --teacher-acts --trace "$tmp/rapier-$3.jsonl" --json > /dev/null
+    bash scripts/sim2sim.sh --policy "$2" --task "$tmp/rest.toml" --robot go2 \
+        --episodes 1 --teacher "$tmp/pi_j.onnx" --teacher-acts --trace "$tmp/mujoco-$3.jsonl" \
+        --json > /dev/null
+    target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy "$2" \
+        --steps 50 --json "$tmp/rapier-$3.jsonl" "$tmp/mujoco-$3.jsonl" > "$tmp/$3.json"
+}
+swap_traces "$run/student" "$tmp/student.onnx" swap
+cat "$tmp/swap.json"
 python3 - "$tmp/swap.json" <<'PY'
 import json, sys
 d = json.loads(open(sys.argv[1]).read())
@@ -129,13 +135,7 @@ assert d["episodes"] == 2 and 0.0 <= d["success_rate"] <= 1.0, d
 PY
 # Its traces in both engines carry the velocity it read: input_swap.py recomputes its actions
 # from them (a missing or wrong velocity shows as a recomputation error) and swaps it.
-"$WARL_BIN" eval --checkpoint "$tmp/velocity" --task "$tmp/rest.toml" --robot go2 --episodes 1 \
-    --envs 1 --teacher "$run" --teacher-acts --trace "$tmp/rapier-velocity.jsonl" --json > /dev/null
-bash scripts/sim2sim.sh --policy "$tmp/velocity.onnx" --task "$tmp/rest.toml" --robot go2 \
-    --episodes 1 --teacher "$tmp/pi_j.onnx" --teacher-acts --trace "$tmp/mujoco-velocity.jsonl" \
-    --json > /dev/null
-target/sim2sim-venv/bin/python scripts/python/input_swap.py --policy "$tmp/velocity.onnx" \
-    --steps 50 --json "$tmp/rapier-velocity.jsonl" "$tmp/mujoco-velocity.jsonl" > "$tmp/swap-velocity.json"
+swap_traces "$tmp/velocity" "$tmp/velocity.onnx" swap-velocity
 python3 - "$tmp/swap-velocity.json" <<'PY'
 import json, sys
 d = json.loads(open(sys.argv[1]).read())
