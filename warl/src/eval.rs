@@ -589,24 +589,27 @@ impl Driver {
     /// Robot `i`'s command slot as the student reads it at the next [`Driver::actions`]
     /// (empty for pi_j, or a student without a command).
     pub fn command(&self, i: usize) -> &[f32] {
-        match &self.kind {
-            DriverKind::Student { student, hist, .. } => {
-                let d = student.dims();
-                let at = i * d.input_dim() + d.history_dim();
-                &hist.rows()[at..at + d.command_dim]
-            }
-            DriverKind::Teacher { .. } => &[],
-        }
+        self.input_slot(i, |d| (d.history_dim(), d.command_dim))
     }
 
     /// Robot `i`'s velocity input as a `measured_velocity` student reads it at the next
     /// [`Driver::actions`] (empty for pi_j and the other students).
     pub fn velocity(&self, i: usize) -> &[f32] {
+        self.input_slot(i, |d| (d.history_dim() + d.command_dim, d.velocity_dim))
+    }
+
+    /// The slice `(offset, len)` of robot `i`'s student input row.
+    fn input_slot(
+        &self,
+        i: usize,
+        slot: impl Fn(&warl_policy::StudentDims) -> (usize, usize),
+    ) -> &[f32] {
         match &self.kind {
             DriverKind::Student { student, hist, .. } => {
                 let d = student.dims();
-                let at = i * d.input_dim() + d.history_dim() + d.command_dim;
-                &hist.rows()[at..at + d.velocity_dim]
+                let (offset, len) = slot(&d);
+                let at = i * d.input_dim() + offset;
+                &hist.rows()[at..at + len]
             }
             DriverKind::Teacher { .. } => &[],
         }
