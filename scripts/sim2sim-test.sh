@@ -33,7 +33,7 @@ import json, sys
 d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
 for r in d["cross_check"]:
     print(f"kleiyn {r['name']}: max |dz| {r['max_abs_diff_m']:.4f} m, odometry {r['odometry_max_abs_err_m']:.4f} m")
-    assert r["max_abs_diff_m"] <= d["tolerance_m"], r
+    assert r["max_abs_diff_m"] <= d["tolerance_m"] or not r["asserted"], r
 PY
 run=results/hurdle-jump-go2-s4
 "$WARL_BIN" export --checkpoint "$run/student" --task "$run/task.toml" \

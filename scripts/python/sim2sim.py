@@ -1048,6 +1048,8 @@ def cross_check(world, scene):
         apart = np.flatnonzero(diff > CROSS_CHECK_TOL_M)
         rows.append({
             "name": s["name"],
+            # A script that is not asserted is measured only (not part of `ok`).
+            "asserted": bool(s.get("asserted", True)),
             "max_abs_diff_m": float(diff.max()),
             "mean_abs_diff_m": float(diff.mean()),
             # Where they part: the largest |dz| in each 25-step window, and the first step
@@ -1077,7 +1079,8 @@ def cross_check(world, scene):
         }
     out["tolerance_m"] = CROSS_CHECK_TOL_M
     out["ok"] = all(r["max_abs_diff_m"] <= CROSS_CHECK_TOL_M
-                    and r["odometry_max_abs_err_m"] <= CROSS_CHECK_TOL_M for r in rows)
+                    and r["odometry_max_abs_err_m"] <= CROSS_CHECK_TOL_M
+                    for r in rows if r["asserted"])
     return out
 
 
@@ -1173,7 +1176,8 @@ def main(argv):
                 print(f"{r['name']}: max |dz| {r['max_abs_diff_m']:.4f} m, mean "
                       f"{r['mean_abs_diff_m']:.4f} m; peak mujoco {r['mujoco_peak_m']:.3f} / "
                       f"rapier {r['rapier_peak_m']:.3f} m; start {r['mujoco_start_height_m']:.3f}"
-                      f" / {r['rapier_start_height_m']:.3f} m")
+                      f" / {r['rapier_start_height_m']:.3f} m"
+                      + ("" if r["asserted"] else " (reported, not asserted)"))
             print("ok" if out["ok"] else f"FAIL: a base height or odometry difference above {CROSS_CHECK_TOL_M} m")
         return 0 if out["ok"] else 1
 

@@ -223,6 +223,14 @@ pub struct RewardConfig {
     /// O(1), so the critic's loss does not swamp the actor's gradient under the shared
     /// grad-norm clip.
     pub scale_by_policy_dt: bool,
+    /// Not in the paper (off at 0, the paper's rule): weight of the joint targets' rate,
+    /// `|q_ref(t) - q_ref(t-1)|^2` (rad^2 per policy step; per second like the others under
+    /// `scale_by_policy_dt`), legged_gym's `action_rate` on eq. (2)'s targets. A deployable
+    /// policy may not chatter its targets between the joints' range ends every 20 ms
+    /// (docs/deviations.md, "Target rate"). A training config's `[regularization]` sets it;
+    /// configs/rewards.toml leaves it out (0).
+    #[serde(default)]
+    pub target_rate: f32,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -545,6 +553,13 @@ impl RewardConfig {
         }
         if !(r.w_cur_decay > 0.0 && r.w_cur_decay <= 1.0) {
             return Err(bad("rewards", "w_cur_decay", "must be in (0, 1]"));
+        }
+        if !(r.target_rate.is_finite() && r.target_rate <= 0.0) {
+            return Err(bad(
+                "rewards",
+                "target_rate",
+                "must be finite and <= 0 (a penalty)",
+            ));
         }
         Ok(r)
     }

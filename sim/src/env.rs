@@ -92,7 +92,7 @@ impl EnvSpec {
         self.obs_prop + self.obs_priv
     }
     pub fn term_names(&self) -> &'static [&'static str] {
-        task::term_names(self.cfg.task.kind)
+        task::term_names(self.cfg.task.kind, self.cfg.rewards.target_rate != 0.0)
     }
 
     /// Eq. (2): q_ref = q_range * clip(lambda_joint a, -1, 1) + q_def, within joint limits.
@@ -368,6 +368,8 @@ impl Env {
         // The settled snapshot, not q_def: PD sag leaves the joints up to ~0.15 rad off it.
         self.rw.joint_state(&mut self.q, &mut self.qd);
         self.last_wrench = Wrench::ZERO;
+        self.q_ref.clear();
+        self.q_ref.extend_from_slice(&spec.cfg.robot.q_def);
     }
 
     /// The wrench this env applies this step, from the curriculum's source (Algorithm 1).
@@ -475,7 +477,15 @@ impl Env {
         final_obs: &mut [f32],
     ) -> EnvStep {
         let mut q_ref = std::mem::take(&mut self.q_ref);
+        let rate_weight = spec.cfg.rewards.target_rate;
+        // The step's targets against the last step's (q_def after a reset).
+        let prev = if rate_weight != 0.0 {
+            q_ref.clone()
+        } else {
+            Vec::new()
+        };
         spec.joint_targets(joint_action, spec.cfg.sim.lambda_joint, &mut q_ref);
+        let rate = (rate_weight != 0.0).then(|| rate_weight * task::target_rate(&q_ref, &prev));
         let wrench = self.wrench_for(spec, source, wrench_action);
         self.simulate(spec, &q_ref, wrench);
         self.q_ref = q_ref;
@@ -521,6 +531,9 @@ impl Env {
             wrench_penalty,
             terms,
         );
+        if let (Some(r), Some(last)) = (rate, terms.last_mut()) {
+            *last = r;
+        }
         if spec.cfg.rewards.scale_by_policy_dt {
             let dt = spec.cfg.sim.policy_dt();
             terms.iter_mut().for_each(|x| *x *= dt);

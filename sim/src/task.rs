@@ -35,12 +35,47 @@ pub const DYNAMIC_TERMS: [&str; 7] = [
     "no_wrench",
 ];
 
-pub fn term_names(kind: TaskKind) -> &'static [&'static str] {
-    if kind.is_dynamic() {
-        &DYNAMIC_TERMS
-    } else {
-        &GOAL_TERMS
+/// The same with [`TARGET_RATE`] last, for runs that weigh it (`rewards.target_rate`).
+pub const GOAL_TERMS_WITH_RATE: [&str; 7] = [
+    "target_position",
+    "stand_pose",
+    "stand_dof",
+    "angular_velocity",
+    "collision",
+    "no_wrench",
+    TARGET_RATE,
+];
+pub const DYNAMIC_TERMS_WITH_RATE: [&str; 8] = [
+    "target_angle",
+    "stand_height",
+    "stand_dof",
+    "angular_velocity",
+    "no_tilt",
+    "collision",
+    "no_wrench",
+    TARGET_RATE,
+];
+
+/// The regularisation term that is not in the paper ([`crate::RewardConfig::target_rate`]).
+pub const TARGET_RATE: &str = "target_rate";
+
+/// The reward terms of `kind`, with [`TARGET_RATE`] when `with_rate` (a non-zero weight).
+pub fn term_names(kind: TaskKind, with_rate: bool) -> &'static [&'static str] {
+    match (kind.is_dynamic(), with_rate) {
+        (true, false) => &DYNAMIC_TERMS,
+        (true, true) => &DYNAMIC_TERMS_WITH_RATE,
+        (false, false) => &GOAL_TERMS,
+        (false, true) => &GOAL_TERMS_WITH_RATE,
     }
+}
+
+/// The unweighted [`TARGET_RATE`] term: `|q_ref - q_ref_prev|^2` (rad^2).
+pub fn target_rate(q_ref: &[f32], q_ref_prev: &[f32]) -> f32 {
+    q_ref
+        .iter()
+        .zip(q_ref_prev)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum()
 }
 
 /// What rewards, success and observations are computed from, after a policy step.

@@ -406,3 +406,52 @@ fn bad_configs_name_the_field() {
     let e = EnvConfig::load("go3", "reach").unwrap_err().to_string();
     assert!(e.contains("go3") && e.contains("go2"), "{e}");
 }
+
+/// `rewards.target_rate` (not in the paper): off, a run's terms are Table II's six; on, a
+/// seventh term weighs the joint targets' change per policy step, first against q_def.
+#[test]
+fn target_rate_weighs_the_change_of_the_joint_targets() {
+    let off = EnvConfig::load("go2", "hurdle-jump").unwrap();
+    assert_eq!(off.rewards.target_rate, 0.0, "the paper's rule by default");
+    assert_eq!(
+        warl_sim::VecEnv::new(off, 1, 1, 0, false)
+            .unwrap()
+            .term_names(),
+        &task::GOAL_TERMS[..]
+    );
+    let mut c = EnvConfig::load("go2", "hurdle-jump").unwrap();
+    c.rewards.target_rate = -0.05;
+    let dt = c.sim.policy_dt();
+    let q_def = c.robot.q_def.clone();
+    let mut env = warl_sim::VecEnv::new(c, 1, 1, 0, false).unwrap();
+    let names = env.term_names();
+    assert_eq!(names.len(), 7);
+    assert_eq!(names[6], task::TARGET_RATE);
+    let nj = env.action_dim();
+    let (mut q1, mut q2) = (vec![0.0; nj], vec![0.0; nj]);
+    let a1: Vec<f32> = (0..nj)
+        .map(|j| if j % 2 == 0 { 0.5 } else { -0.3 })
+        .collect();
+    let a2: Vec<f32> = (0..nj)
+        .map(|j| if j % 3 == 0 { -0.7 } else { 0.2 })
+        .collect();
+    env.spec
+        .joint_targets(&a1, env.spec.cfg.sim.lambda_joint, &mut q1);
+    env.spec
+        .joint_targets(&a2, env.spec.cfg.sim.lambda_joint, &mut q2);
+    let step = |env: &mut warl_sim::VecEnv, a: &[f32]| env.step(a).unwrap().terms[6];
+    let want1 = -0.05 * dt * task::target_rate(&q1, &q_def);
+    let want2 = -0.05 * dt * task::target_rate(&q2, &q1);
+    let (got1, got2) = (step(&mut env, &a1), step(&mut env, &a2));
+    assert!(want1 < 0.0 && want2 < 0.0, "{want1} {want2}");
+    assert!(
+        (got1 - want1).abs() < 1e-6 * want1.abs().max(1.0),
+        "{got1} vs {want1}"
+    );
+    assert!(
+        (got2 - want2).abs() < 1e-6 * want2.abs().max(1.0),
+        "{got2} vs {want2}"
+    );
+    // Holding the targets costs nothing.
+    assert_eq!(step(&mut env, &a2), 0.0);
+}

@@ -35,24 +35,58 @@ pub struct SceneArgs {
 /// One phase of an open-loop script: until this time (s), these offsets from q_def.
 pub type ScriptPhase = (f32, [f32; 3]);
 
-/// Open-loop scripts of the physics cross-check, as `(name, [(until_s, offsets from q_def of
-/// each leg's hip, thigh, calf)])`: the settled stand, and a crouch then a full extension.
-pub const OPEN_LOOP: [(&str, &[ScriptPhase]); 2] = [
-    ("stand", &[(1.0, [0.0, 0.0, 0.0])]),
-    (
-        "crouch_jump",
-        &[
+/// An open-loop script of the physics cross-check.
+pub struct Script {
+    pub name: &'static str,
+    /// `(until_s, offsets from q_def of each leg's hip, thigh, calf)`; eq. (2) clips each
+    /// target to the joint's range, as it does the policy's.
+    pub phases: &'static [ScriptPhase],
+    /// Whether MuJoCo must agree within the tolerance (`ok`); a script that is not asserted
+    /// is measured and reported only.
+    pub asserted: bool,
+}
+
+/// The open-loop scripts: the settled stand, a crouch then a full extension (both held to
+/// the tolerance in CI), and `stop_slam`, two full extensions with the calves' targets at their
+/// upper stops and a deep crouch between, the saturated targets the learned jumps start with
+/// (results/sim2sim/README.md: their first targets sit at the joints' range ends); measured
+/// and reported only.
+pub const OPEN_LOOP: [Script; 3] = [
+    Script {
+        name: "stand",
+        phases: &[(1.0, [0.0, 0.0, 0.0])],
+        asserted: true,
+    },
+    Script {
+        name: "crouch_jump",
+        phases: &[
             (0.3, [0.0, 0.5, -0.6]),
             (0.45, [0.0, -0.5, 0.7]),
             (1.0, [0.0, 0.0, 0.0]),
         ],
-    ),
+        asserted: true,
+    },
+    Script {
+        name: "stop_slam",
+        phases: &[
+            (0.2, [0.0, -0.8, 1.0]),
+            (0.4, [0.0, 0.5, -0.6]),
+            (0.6, [0.0, -0.8, 1.0]),
+            (1.0, [0.0, 0.0, 0.0]),
+        ],
+        asserted: false,
+    },
 ];
 
 /// Runs each [`OPEN_LOOP`] script for 1 s from the settled start (no start noise, no wrench).
 fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
     let mut out = Vec::new();
-    for (name, phases) in OPEN_LOOP {
+    for Script {
+        name,
+        phases,
+        asserted,
+    } in OPEN_LOOP
+    {
         let mut env = VecEnv::new(cfg.clone(), 1, 1, 0, false)?;
         let spec_dt = cfg.sim.policy_dt();
         let steps = (1.0 / spec_dt).round() as usize;
@@ -76,7 +110,7 @@ fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
             env.step(&a)?;
         }
         out.push(
-            serde_json::json!({"name": name, "q_ref": q_refs, "base_height": heights, "q": qs}),
+            serde_json::json!({"name": name, "asserted": asserted, "q_ref": q_refs, "base_height": heights, "q": qs}),
         );
     }
     Ok(out)

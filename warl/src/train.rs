@@ -76,6 +76,34 @@ pub struct TrainConfig {
     /// paper: off unless set; docs/deviations.md, "Domain randomisation").
     #[serde(default, skip_serializing_if = "Randomization::is_off")]
     pub randomization: Randomization,
+    /// Reward terms not in the paper (off unless set; docs/deviations.md, "Target rate").
+    #[serde(default, skip_serializing_if = "Regularization::is_off")]
+    pub regularization: Regularization,
+}
+
+/// `[regularization]`: reward terms a run adds to Tables II-III, for deployable motions.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Regularization {
+    /// `rewards.target_rate`: the weight of `|q_ref(t) - q_ref(t-1)|^2`, per second (<= 0).
+    #[serde(default)]
+    pub target_rate: f32,
+}
+
+impl Regularization {
+    pub fn is_off(&self) -> bool {
+        self.target_rate == 0.0
+    }
+
+    fn validate(&self) -> Result<()> {
+        if !(self.target_rate.is_finite() && self.target_rate <= 0.0) {
+            bail!(
+                "regularization.target_rate: must be finite and <= 0 (a penalty), got {}",
+                self.target_rate
+            );
+        }
+        Ok(())
+    }
 }
 
 impl TrainConfig {
@@ -140,6 +168,7 @@ impl TrainConfig {
         self.curriculum.validate().context("curriculum")?;
         self.distill.validate()?;
         self.randomization.validate("train")?;
+        self.regularization.validate()?;
         Ok(())
     }
 }
@@ -277,6 +306,7 @@ impl RunArgs {
             Some(&self.runs_dir.join(&self.run)),
         )?;
         env.sim.randomization = train.randomization.clone();
+        env.rewards.target_rate = train.regularization.target_rate;
         let nj = env.robot.num_joints();
         let (p, q) = warl_sim::task::obs_dims(env.task.kind, nj);
         let mode = train.curriculum.mode;
@@ -422,6 +452,7 @@ impl Plan {
                 "solver_iterations": self.env.sim.solver_iterations,
                 "randomization": self.env.sim.randomization,
             },
+            "rewards": {"target_rate": self.env.rewards.target_rate},
         });
         // Rewritten on every start, resumes included: a crash mid-write must not truncate
         // the run's record (distill and eval read run.json).
@@ -565,5 +596,30 @@ mod tests {
     fn embedded_distill_section_equals_the_code_defaults() {
         let t = TrainConfig::load(None).unwrap();
         assert_eq!(t.distill, warl_learner::DistillConfig::default());
+    }
+
+    /// `[regularization]` is off by default (the paper's rewards), round-trips through the
+    /// run's config snapshot, and a bonus (a positive weight) is refused by name.
+    #[test]
+    fn regularization_is_off_by_default_and_a_penalty_only() {
+        let t = TrainConfig::load(None).unwrap();
+        assert!(t.regularization.is_off());
+        assert!(!toml::to_string_pretty(&t)
+            .unwrap()
+            .contains("regularization"));
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("c.toml");
+        let on = format!(
+            "{}\n[regularization]\ntarget_rate = -0.05\n",
+            crate::train::DEFAULT_TRAIN
+        );
+        std::fs::write(&f, &on).unwrap();
+        let t = TrainConfig::load(Some(&f)).unwrap();
+        assert_eq!(t.regularization.target_rate, -0.05);
+        let back: TrainConfig = toml::from_str(&toml::to_string_pretty(&t).unwrap()).unwrap();
+        assert_eq!(back.regularization, t.regularization);
+        std::fs::write(&f, on.replace("-0.05", "0.05")).unwrap();
+        let e = format!("{:#}", TrainConfig::load(Some(&f)).unwrap_err());
+        assert!(e.contains("regularization.target_rate"), "{e}");
     }
 }

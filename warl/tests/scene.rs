@@ -43,7 +43,13 @@ fn the_scene_has_the_terrain_the_start_and_the_open_loop_heights() {
     let z0 = s["start_rapier"]["base_pos"][2].as_f64().unwrap();
     assert!((z0 - 0.30).abs() < 0.03, "settled base {z0}");
     let scripts = s["open_loop"].as_array().unwrap();
-    assert_eq!(scripts.len(), 2);
+    assert_eq!(scripts.len(), 3);
+    let q_hi: Vec<f64> = s["robot"]["q_hi"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     for o in scripts {
         let h: Vec<f64> = o["base_height"]
             .as_array()
@@ -59,6 +65,20 @@ fn the_scene_has_the_terrain_the_start_and_the_open_loop_heights() {
             "stand" => assert!(h.iter().all(|z| (z - z0).abs() < 0.02), "{h:?}"),
             // The extension after the crouch leaves the ground.
             "crouch_jump" => assert!(peak > z0 + 0.1, "peak {peak}"),
+            // The calves (every third joint) come near their upper stops (under load they stop
+            // short of them); reported, not asserted.
+            "stop_slam" => {
+                let q = o["q"].as_array().unwrap();
+                let at_stop = |j: usize| {
+                    q.iter()
+                        .any(|row| (row[j].as_f64().unwrap() - q_hi[j]).abs() < 0.1)
+                };
+                assert!(
+                    (2..12).step_by(3).all(at_stop),
+                    "calves never near the stop"
+                );
+                assert_eq!(o["asserted"], false);
+            }
             n => panic!("unknown script {n}"),
         }
     }
