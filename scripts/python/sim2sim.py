@@ -763,6 +763,11 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
         broke = np.zeros(k, bool)
         peak = np.full(k, -np.inf)
         length = np.zeros(k, int)
+        # As `warl eval`'s `motion`: the targets' change per step (from q_def, as rapier's
+        # reset) and the highest joint speed at a policy step.
+        prev_q_ref = np.tile(world.q_def, (k, 1))
+        target_change = np.zeros(k)
+        peak_qd = np.zeros(k)
         for step in range(1, steps + 1):
             act = np.flatnonzero(active)
             p_act = None if priv is None else priv[act]
@@ -788,7 +793,10 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                 trace.append(row)
             for e, qr in zip(act, q_ref):
                 d = datas[e]
+                target_change[e] += float(((qr - prev_q_ref[e]) ** 2).sum())
+                prev_q_ref[e] = qr
                 world.simulate(d, qr)
+                peak_qd[e] = max(peak_qd[e], float(np.abs(d.qvel[world.dadr]).max()))
                 length[e] = step
                 if not world.sane(d):
                     broke[e] = fell[e] = True
@@ -833,6 +841,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                           "final_position_error_m": err,
                           "final_orientation_error_deg": math.degrees(ang),
                           "final_offset_m": offset,
+                          "target_change_rad2": float(target_change[e]),
+                          "peak_joint_speed_rad_s": float(peak_qd[e]),
                           "failure": failure}
     return results, frames
 
@@ -908,6 +918,11 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
         "final_orientation_error_deg": goal_split("final_orientation_error_deg"),
         "goal_failure_reasons": failure_reasons(results),
+        "motion": {
+            "target_change_rad2_per_step": (sum(r["target_change_rad2"] for r in results)
+                                            / max(1, sum(r["length"] for r in results))),
+            "peak_joint_speed_rad_s": stats(r["peak_joint_speed_rad_s"] for r in results),
+        },
         "seed": args.seed,
         "wall_s": round(wall_s, 3),
         "episodes_wall_s": round(episodes_s, 3),

@@ -173,6 +173,11 @@ pub struct EpisodeReport {
     /// Dynamic tasks: the rotation about the task axis at the end of the episode (rad;
     /// Backflip's pitch, BarrelRoll's roll), None for goal tasks.
     pub rotation_rad: Option<f32>,
+    /// The joint targets' change over the episode, `sum |q_ref(t) - q_ref(t-1)|^2` (rad^2,
+    /// the first step against q_def; what `[regularization] target_rate` weighs).
+    pub target_change_rad2: f32,
+    /// Highest joint speed at a policy step, rad/s (the Go2's motors: 20-30 rad/s).
+    pub peak_joint_speed_rad_s: f32,
     /// Body-frame wrench applied at each step, kept for successful Joint+Wrench episodes
     /// (the curriculum's saved-wrench input, Sec. III-D).
     pub wrench: Option<Vec<[f32; 6]>>,
@@ -205,6 +210,11 @@ pub struct Env {
     q: Vec<f32>,
     qd: Vec<f32>,
     q_ref: Vec<f32>,
+    /// Spare buffer for the next step's targets (swapped with `q_ref`'s copy).
+    q_ref_next: Vec<f32>,
+    /// This episode's [`EpisodeReport::target_change_rad2`] and peak joint speed so far.
+    target_change: f32,
+    peak_qd: f32,
     tau: Vec<f32>,
     last_wrench: Wrench,
     /// This episode's draw of `sim.randomization` (nominal when it is off).
@@ -258,6 +268,9 @@ impl Env {
             q: q_def.clone(),
             qd: vec![0.0; n],
             q_ref: q_def,
+            q_ref_next: Vec::new(),
+            target_change: 0.0,
+            peak_qd: 0.0,
             tau: vec![0.0; n],
             last_wrench: Wrench::ZERO,
             physics: EpisodePhysics::NOMINAL,
@@ -370,6 +383,7 @@ impl Env {
         self.last_wrench = Wrench::ZERO;
         self.q_ref.clear();
         self.q_ref.extend_from_slice(&spec.cfg.robot.q_def);
+        (self.target_change, self.peak_qd) = (0.0, 0.0);
     }
 
     /// The wrench this env applies this step, from the curriculum's source (Algorithm 1).
@@ -476,19 +490,20 @@ impl Env {
         obs: &mut [f32],
         final_obs: &mut [f32],
     ) -> EnvStep {
-        let mut q_ref = std::mem::take(&mut self.q_ref);
-        let rate_weight = spec.cfg.rewards.target_rate;
-        // The step's targets against the last step's (q_def after a reset).
-        let prev = if rate_weight != 0.0 {
-            q_ref.clone()
-        } else {
-            Vec::new()
-        };
+        let mut q_ref = std::mem::take(&mut self.q_ref_next);
+        q_ref.resize(self.q_ref.len(), 0.0);
         spec.joint_targets(joint_action, spec.cfg.sim.lambda_joint, &mut q_ref);
-        let rate = (rate_weight != 0.0).then(|| rate_weight * task::target_rate(&q_ref, &prev));
+        // The step's targets against the last step's (q_def after a reset).
+        let change = task::target_rate(&q_ref, &self.q_ref);
+        self.target_change += change;
+        let rate_weight = spec.cfg.rewards.target_rate;
+        let rate = (rate_weight != 0.0).then_some(rate_weight * change);
         let wrench = self.wrench_for(spec, source, wrench_action);
+        // `simulate` keeps its own copy of the targets in `q_ref`.
         self.simulate(spec, &q_ref, wrench);
-        self.q_ref = q_ref;
+        self.q_ref_next = q_ref;
+        let peak_qd = self.qd.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        self.peak_qd = self.peak_qd.max(peak_qd);
         self.maybe_push(spec);
         if !spec.terrain.footholds.is_empty() {
             let on = self.rw.feet_on_footholds() > 0;
@@ -598,6 +613,8 @@ impl Env {
             foothold_steps: has_footholds.then_some(self.foothold_steps),
             foothold_touchdowns: has_footholds.then_some(self.foothold_touchdowns),
             rotation_rad: spec.cfg.task.kind.is_dynamic().then_some(self.theta),
+            target_change_rad2: self.target_change,
+            peak_joint_speed_rad_s: self.peak_qd,
             wrench: (success && !self.wrench_log.is_empty())
                 .then(|| std::mem::take(&mut self.wrench_log)),
         })

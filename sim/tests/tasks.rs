@@ -455,3 +455,50 @@ fn target_rate_weighs_the_change_of_the_joint_targets() {
     // Holding the targets costs nothing.
     assert_eq!(step(&mut env, &a2), 0.0);
 }
+
+/// Each episode's report says how the joints moved: holding q_def changes no target and
+/// barely moves a joint; alternating two targets costs their difference every step.
+#[test]
+fn episode_reports_measure_the_targets_change_and_the_joint_speed() {
+    let mut c = EnvConfig::load("go2", "hurdle-jump").unwrap();
+    c.task.episode_s = 0.2; // 10 policy steps
+    c.task.reset_velocity_noise_m_s = 0.0;
+    let mut env = warl_sim::VecEnv::new(c, 1, 1, 0, false).unwrap();
+    let nj = env.action_dim();
+    let run = |env: &mut warl_sim::VecEnv, a: &dyn Fn(usize) -> Vec<f32>| {
+        for k in 0..20 {
+            let out = env.step(&a(k)).unwrap();
+            if let Some(r) = out.episodes.first() {
+                return r.clone();
+            }
+        }
+        panic!("no episode ended in 20 steps");
+    };
+    let held = run(&mut env, &|_| vec![0.0; nj]);
+    assert_eq!(held.target_change_rad2, 0.0);
+    assert!(held.peak_joint_speed_rad_s < 1.0, "{held:?}");
+    let (a, b) = (vec![0.4; nj], vec![-0.4; nj]);
+    let (mut qa, mut qb) = (vec![0.0; nj], vec![0.0; nj]);
+    env.spec
+        .joint_targets(&a, env.spec.cfg.sim.lambda_joint, &mut qa);
+    env.spec
+        .joint_targets(&b, env.spec.cfg.sim.lambda_joint, &mut qb);
+    let moved = run(&mut env, &|k| {
+        if k % 2 == 0 {
+            a.clone()
+        } else {
+            b.clone()
+        }
+    });
+    let q_def = &env.spec.cfg.robot.q_def;
+    let want = task::target_rate(&qa, q_def) + 9.0 * task::target_rate(&qa, &qb);
+    assert_eq!(moved.length, 10);
+    assert!(
+        (moved.target_change_rad2 - want).abs() < 1e-4 * want,
+        "{moved:?} vs {want}"
+    );
+    assert!(
+        moved.peak_joint_speed_rad_s > held.peak_joint_speed_rad_s + 1.0,
+        "{moved:?}"
+    );
+}

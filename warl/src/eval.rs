@@ -325,6 +325,8 @@ struct EvalReport {
     /// IslandTraverse: how the goal episodes used the two footholds.
     #[serde(skip_serializing_if = "Option::is_none")]
     footholds: Option<FootholdUse>,
+    /// How the joints moved, over every episode (`scripts/sim2sim.sh` prints the same).
+    motion: Motion,
     alpha: f32,
     /// Scale of the replayed saved wrench, when --replay was given.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -444,6 +446,27 @@ fn foothold_use(reports: &[EpisodeReport]) -> Option<FootholdUse> {
         successes_touching: (!wins.is_empty())
             .then(|| wins.iter().filter(|g| g.0 > 0).count() as f64 / wins.len() as f64),
     })
+}
+
+/// [`EvalReport::motion`]: whether a motion is one a motor can follow.
+#[derive(Serialize)]
+struct Motion {
+    /// The joint targets' mean change per policy step, `|q_ref(t) - q_ref(t-1)|^2` (rad^2;
+    /// what `[regularization] target_rate` weighs): a policy that chatters between the
+    /// joints' range ends reads ~1 and more.
+    target_change_rad2_per_step: f64,
+    /// Each episode's highest joint speed at a policy step (rad/s; the Go2's motors reach
+    /// 20-30 rad/s).
+    peak_joint_speed_rad_s: Option<Stats>,
+}
+
+fn motion(reports: &[warl_sim::EpisodeReport]) -> Motion {
+    let steps: f64 = reports.iter().map(|r| r.length as f64).sum();
+    let change: f64 = reports.iter().map(|r| r.target_change_rad2 as f64).sum();
+    Motion {
+        target_change_rad2_per_step: if steps > 0.0 { change / steps } else { 0.0 },
+        peak_joint_speed_rad_s: stats(reports.iter().map(|r| r.peak_joint_speed_rad_s)),
+    }
 }
 
 /// Min, mean and max of the finite values (None when there are none).
@@ -1043,6 +1066,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         rotation_deg: rotation_deg(&reports),
         imitation: shadow.as_ref().map(Shadow::report),
         footholds: foothold_use(&reports),
+        motion: motion(&reports),
         alpha: a_policy.alpha,
         replay_scale: a_policy.replay,
         replay_feedback: a_policy.replay_feedback,

@@ -50,6 +50,15 @@ fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
     assert!(j.get("final_orientation_error_deg").is_none(), "{j}");
     assert!(j["goal_failure_reasons"]["rotation"].is_u64(), "{j}");
 
+    // How the joints moved: an untrained policy's targets move, and its joints with them.
+    let m = &j["motion"];
+    assert!(
+        m["target_change_rad2_per_step"].as_f64().unwrap() > 0.0,
+        "{m}"
+    );
+    let peak = m["peak_joint_speed_rad_s"]["max"].as_f64().unwrap();
+    assert!(peak > 0.0 && peak.is_finite(), "{m}");
+
     let j = train_and_eval(&tmp, "island-traverse");
     let f = &j["footholds"];
     assert!(f.is_object(), "{j}");
