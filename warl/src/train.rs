@@ -609,9 +609,10 @@ mod tests {
             .contains("regularization"));
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("c.toml");
-        let on = format!(
-            "{}\n[regularization]\ntarget_rate = -0.05\n",
-            crate::train::DEFAULT_TRAIN
+        let on = DEFAULT_TRAIN.replace("# target_rate = -0.16", "target_rate = -0.05");
+        assert_ne!(
+            on, DEFAULT_TRAIN,
+            "the default config shows the switch, commented out"
         );
         std::fs::write(&f, &on).unwrap();
         let t = TrainConfig::load(Some(&f)).unwrap();
