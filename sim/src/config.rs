@@ -227,9 +227,9 @@ pub struct RewardConfig {
     /// `|q_ref(t) - q_ref(t-1)|^2` (rad^2 per policy step; per second like the others under
     /// `scale_by_policy_dt`), legged_gym's `action_rate` on eq. (2)'s targets. A deployable
     /// policy may not chatter its targets between the joints' range ends every 20 ms
-    /// (docs/deviations.md, "Target rate"). A training config's `[regularization]` sets it;
-    /// configs/rewards.toml leaves it out (0).
-    #[serde(default)]
+    /// (docs/deviations.md, "Target rate"). Only a training config's `[regularization]` sets
+    /// it (validated there); configs/rewards.toml cannot (an unknown field).
+    #[serde(skip)]
     pub target_rate: f32,
 }
 
@@ -553,13 +553,6 @@ impl RewardConfig {
         }
         if !(r.w_cur_decay > 0.0 && r.w_cur_decay <= 1.0) {
             return Err(bad("rewards", "w_cur_decay", "must be in (0, 1]"));
-        }
-        if !(r.target_rate.is_finite() && r.target_rate <= 0.0) {
-            return Err(bad(
-                "rewards",
-                "target_rate",
-                "must be finite and <= 0 (a penalty)",
-            ));
         }
         Ok(r)
     }

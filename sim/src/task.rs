@@ -16,26 +16,9 @@ pub const SCAN_Y: usize = 11;
 pub const SCAN_SPACING: f32 = 0.1;
 pub const SCAN_POINTS: usize = SCAN_X * SCAN_Y;
 
-/// Names of the reward terms, in the order of [`RewardTerms::values`].
-pub const GOAL_TERMS: [&str; 6] = [
-    "target_position",
-    "stand_pose",
-    "stand_dof",
-    "angular_velocity",
-    "collision",
-    "no_wrench",
-];
-pub const DYNAMIC_TERMS: [&str; 7] = [
-    "target_angle",
-    "stand_height",
-    "stand_dof",
-    "angular_velocity",
-    "no_tilt",
-    "collision",
-    "no_wrench",
-];
-
-/// The same with [`TARGET_RATE`] last, for runs that weigh it (`rewards.target_rate`).
+/// Names of the reward terms, in the order of [`RewardTerms::values`], with [`TARGET_RATE`]
+/// last for runs that weigh it (`rewards.target_rate`); [`GOAL_TERMS`] and
+/// [`DYNAMIC_TERMS`] are the paper's, without it.
 pub const GOAL_TERMS_WITH_RATE: [&str; 7] = [
     "target_position",
     "stand_pose",
@@ -55,6 +38,8 @@ pub const DYNAMIC_TERMS_WITH_RATE: [&str; 8] = [
     "no_wrench",
     TARGET_RATE,
 ];
+pub const GOAL_TERMS: &[&str] = GOAL_TERMS_WITH_RATE.split_at(6).0;
+pub const DYNAMIC_TERMS: &[&str] = DYNAMIC_TERMS_WITH_RATE.split_at(7).0;
 
 /// The regularisation term that is not in the paper ([`crate::RewardConfig::target_rate`]).
 pub const TARGET_RATE: &str = "target_rate";
@@ -62,9 +47,9 @@ pub const TARGET_RATE: &str = "target_rate";
 /// The reward terms of `kind`, with [`TARGET_RATE`] when `with_rate` (a non-zero weight).
 pub fn term_names(kind: TaskKind, with_rate: bool) -> &'static [&'static str] {
     match (kind.is_dynamic(), with_rate) {
-        (true, false) => &DYNAMIC_TERMS,
+        (true, false) => DYNAMIC_TERMS,
         (true, true) => &DYNAMIC_TERMS_WITH_RATE,
-        (false, false) => &GOAL_TERMS,
+        (false, false) => GOAL_TERMS,
         (false, true) => &GOAL_TERMS_WITH_RATE,
     }
 }
