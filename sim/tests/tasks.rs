@@ -417,7 +417,7 @@ fn target_rate_weighs_the_change_of_the_joint_targets() {
         warl_sim::VecEnv::new(off, 1, 1, 0, false)
             .unwrap()
             .term_names(),
-        &task::GOAL_TERMS[..]
+        task::GOAL_TERMS
     );
     let mut c = EnvConfig::load("go2", "hurdle-jump").unwrap();
     c.rewards.target_rate = -0.05;
