@@ -230,6 +230,28 @@ impl RobotWorld {
                 mjcf.joints[i].armature_per_dof = a;
             }
         }
+        if sim.joint_model == JointModel::Impulse {
+            // Impulse joints have no joint coordinates to put a rotor inertia on, so rapier
+            // drops an MJCF `<joint armature>`: say so rather than train on other legs than
+            // the file describes. The robot TOML's `armature` (zeros silence this) or
+            // `joint_model = "multibody"` are the two ways to decide.
+            let ignored: Vec<&str> = robot
+                .joints
+                .iter()
+                .zip(&joint_idx)
+                .filter(|(_, &i)| mjcf.joints[i].armature_per_dof > 0.0)
+                .map(|(name, _)| name.as_str())
+                .collect();
+            if !ignored.is_empty() {
+                tracing::warn!(
+                    robot = %robot.name,
+                    joints = ?ignored,
+                    "the MJCF gives these joints an armature, which impulse joints ignore; set \
+                     joint_model = \"multibody\" (sim.toml or --joint-model) to model it, or \
+                     `armature` in the robot TOML (zeros to drop it)"
+                );
+            }
+        }
         let inserted = match sim.joint_model {
             JointModel::Impulse => Inserted::Impulse(mjcf.insert_using_impulse_joints(
                 &mut world.bodies,

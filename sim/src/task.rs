@@ -16,7 +16,7 @@ pub const SCAN_Y: usize = 11;
 pub const SCAN_SPACING: f32 = 0.1;
 pub const SCAN_POINTS: usize = SCAN_X * SCAN_Y;
 
-/// Names of the reward terms, in the order of [`RewardTerms::values`], with [`TARGET_RATE`]
+/// Names of the reward terms, in the order [`reward_terms`] writes them, with [`TARGET_RATE`]
 /// last for runs that weigh it (`rewards.target_rate`); [`GOAL_TERMS`] and
 /// [`DYNAMIC_TERMS`] are the paper's, without it.
 pub const GOAL_TERMS_WITH_RATE: [&str; 7] = [
