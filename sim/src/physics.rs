@@ -232,9 +232,9 @@ impl RobotWorld {
         }
         if sim.joint_model == JointModel::Impulse {
             // Impulse joints have no joint coordinates to put a rotor inertia on, so rapier
-            // drops an MJCF `<joint armature>`: say so rather than train on other legs than
-            // the file describes. The robot TOML's `armature` (zeros silence this) or
-            // `joint_model = "multibody"` are the two ways to decide.
+            // drops an MJCF `<joint armature>` and the legs simulated are not the file's: say
+            // so. The robot TOML's `armature` (zeros silence this) or `joint_model =
+            // "multibody"` are the two ways to decide.
             let ignored: Vec<&str> = robot
                 .joints
                 .iter()
