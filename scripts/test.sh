@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --release -- -D warnings
 cargo test --workspace --release
+# Moving a run between runs/ and results/ (scripts/run-archive.sh): a committed run round trip.
+WARL_BIN=$PWD/target/release/warl bash scripts/run-archive-test.sh
 # Telemetry for any Zenoh client, over real processes and a Python subscriber (PyPI's
 # eclipse-zenoh, installed once into target/telemetry-venv): the three JSON topics.
 WARL_BIN=$PWD/target/release/warl bash scripts/telemetry-test.sh
