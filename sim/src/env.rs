@@ -222,6 +222,10 @@ pub struct Env {
     /// Policy steps left in the burn-in after a staggered start: an episode that ends inside
     /// it is not reported (see [`Env::stagger`]).
     burn_in: u32,
+    /// How far [`Env::stagger`] started the clock ahead of the robot (0 after a reset): the
+    /// replayed W_saved is indexed from the episode's physical start, `t - stagger_offset`,
+    /// since W_saved was recorded from rest.
+    stagger_offset: u32,
     /// Time spent in [`Env::simulate`] and in the rest of [`Env::step`] (when stepped by a
     /// [`VecEnv`]) since the last [`VecEnv::take_times`] (telemetry: where a collection's
     /// time goes).
@@ -275,6 +279,7 @@ impl Env {
             last_wrench: Wrench::ZERO,
             physics: EpisodePhysics::NOMINAL,
             burn_in: 0,
+            stagger_offset: 0,
             physics_time: Duration::ZERO,
             task_time: Duration::ZERO,
         };
@@ -341,8 +346,10 @@ impl Env {
     /// length after every actor (re)start (IslandTraverse's resume at 1470: zeta 0.87 -> 0.45
     /// in five iterations, and a failed ramp gate). From the burn-in's end on, the reports at
     /// each step come from starts spread evenly over the past episode length, as in steady state.
+    /// The robot itself starts from rest, so a replayed W_saved still starts at its first step.
     pub fn stagger(&mut self, spec: &EnvSpec) {
         self.t = self.rng.random_range(0..spec.episode_steps);
+        self.stagger_offset = self.t;
         self.burn_in = spec.episode_steps;
     }
 
@@ -366,6 +373,7 @@ impl Env {
     pub fn reset(&mut self, spec: &EnvSpec) {
         self.rw.restore(&spec.snapshot, &spec.cfg.robot.q_def);
         self.t = 0;
+        self.stagger_offset = 0;
         self.theta = 0.0;
         self.ret = 0.0;
         self.peak_z = f32::NEG_INFINITY;
@@ -406,7 +414,7 @@ impl Env {
                 feedback,
             } => {
                 let replay = saved
-                    .get(self.t as usize)
+                    .get((self.t - self.stagger_offset) as usize)
                     .map(|w| Wrench::from_array(*w))
                     .unwrap_or(Wrench::ZERO);
                 match (feedback, a_wrench) {

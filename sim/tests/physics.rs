@@ -297,6 +297,39 @@ fn replay_feedback_blends_saved_and_policy_wrench() {
     assert!(close(w, closed.map(|w| 0.9 * 0.25 * w)), "{w:?}");
 }
 
+/// A staggered start (`Env::stagger`) runs the clock ahead, but the robot starts from rest,
+/// as W_saved was recorded: the replay starts at W_saved's first step, not at the clock's.
+#[test]
+fn replay_after_a_staggered_start_begins_at_w_saved_first_step() {
+    use std::sync::Arc;
+    use warl_sim::WrenchSource;
+    let c = EnvConfig::load("go2", "reach").unwrap();
+    let spec = EnvSpec::new(c).unwrap();
+    let saved: Arc<Vec<[f32; 6]>> = Arc::new(
+        (0..spec.episode_steps)
+            .map(|k| [k as f32 + 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            .collect(),
+    );
+    let src = WrenchSource::Replay {
+        scale: 1.0,
+        saved,
+        feedback: None,
+    };
+    let mut env = Env::new(&spec, 0, 3);
+    let mut seed = 0;
+    while env.episode_step() == 0 {
+        // Any index whose random start is not step 0 shows it.
+        env = Env::new(&spec, 0, 3 + seed);
+        env.stagger(&spec);
+        seed += 1;
+        assert!(seed < 50, "stagger never moved the clock");
+    }
+    assert_eq!(env.wrench_for(&spec, &src, None).to_array()[0], 1.0);
+    env.reset(&spec);
+    assert_eq!(env.episode_step(), 0);
+    assert_eq!(env.wrench_for(&spec, &src, None).to_array()[0], 1.0);
+}
+
 /// `reset_velocity_noise_m_s`: every reset gives the whole robot one horizontal velocity
 /// within the bound on top of the settled snapshot's (a rigid motion: the momentum grows by
 /// m dv, the joint rates do not change), different per env and per episode; 0 leaves the
