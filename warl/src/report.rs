@@ -30,6 +30,10 @@ pub struct PlotArgs {
     /// Writes --out (default `compare.png`).
     #[arg(long, num_args = 1.., conflicts_with_all = ["run", "trace"])]
     pub compare: Vec<PathBuf>,
+    /// Print the run's curriculum phases as a Markdown table (the table each results/ README
+    /// keeps) instead of drawing; nothing is written.
+    #[arg(long, conflicts_with_all = ["trace", "compare", "out"])]
+    pub phases: bool,
 }
 
 pub fn read_metrics(dir: &std::path::Path) -> Result<Vec<IterationMetrics>> {
@@ -145,6 +149,10 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         "{}: no iterations recorded yet",
         dir.display()
     );
+    if a.phases {
+        print!("{}", phase_table(&summarize(&m, SMOOTH)));
+        return Ok(());
+    }
     let out = a.out.unwrap_or_else(|| dir.clone());
     std::fs::create_dir_all(&out)?;
     let s = |label: &str, f: &dyn Fn(&IterationMetrics) -> f64| Series {
@@ -532,6 +540,39 @@ pub fn summarize(m: &[IterationMetrics], window: usize) -> RunSummary {
     }
 }
 
+/// `warl plot --phases`: one Markdown row per curriculum phase, Algorithm 1's schedule as the
+/// run went: its iterations, alpha, training success over the phase, zeta at its end (the
+/// switch's input) and, for an adaptation, the replay scale it ended at. The last row is the
+/// phase the run is in, unless the curriculum is done.
+pub fn phase_table(s: &RunSummary) -> String {
+    let pct = |r: Option<f64>| r.map_or_else(|| "-".to_string(), |r| format!("{r:.3}"));
+    let mut t = String::from(
+        "| iterations | phase | alpha | length | training success | zeta at the end | replay scale at the end |\n|---|---|---|---|---|---|---|\n",
+    );
+    let n = s.phases.len();
+    for (k, p) in s.phases.iter().enumerate() {
+        let current = k + 1 == n && p.phase != "done";
+        let phase = match p.phase.as_str() {
+            "joint_wrench" => "Joint+Wrench",
+            "adaptation" => "adaptation",
+            other => other,
+        };
+        t += &format!(
+            "| {}-{} | {phase}{} | {:?} | {} | {} | {:.3} | {} |\n",
+            p.first_iteration,
+            p.last_iteration,
+            if current { " (in progress)" } else { "" },
+            p.alpha,
+            p.iterations,
+            pct(p.success_rate),
+            p.zeta_end,
+            p.replay_scale_end
+                .map_or_else(|| "-".to_string(), |r| format!("{r:.3}")),
+        );
+    }
+    t
+}
+
 /// Success rate over (successes, episodes) pairs: their sums' ratio (None: no episode).
 fn weighted(v: &[(f64, u64)]) -> Option<f64> {
     let eps: u64 = v.iter().map(|(_, e)| e).sum();
@@ -757,6 +798,41 @@ mod tests {
         assert_eq!(
             (s.final_phase.as_str(), s.final_alpha),
             ("joint_wrench", 0.8)
+        );
+    }
+
+    #[test]
+    fn phase_table_has_a_row_per_phase_and_marks_the_current_one() {
+        let mut m = Vec::new();
+        for (i, phase, alpha, zeta, replay) in [
+            (0, "joint_wrench", 1.0, 0.5, None),
+            (1, "joint_wrench", 1.0, 0.99, None),
+            (2, "adaptation", 0.8, 0.3, Some(1.0)),
+            (3, "adaptation", 0.8, 0.7, Some(0.8)),
+            (4, "joint_wrench", 0.8, 0.2, None),
+        ] {
+            let mut x = it(i, if i == 4 { 0 } else { 4 }, 0.5);
+            x.phase = phase.into();
+            x.alpha = alpha;
+            x.zeta = zeta;
+            x.replay_scale = replay;
+            m.push(x);
+        }
+        let t = phase_table(&summarize(&m, 3));
+        let rows: Vec<&str> = t.lines().skip(2).collect();
+        assert_eq!(
+            rows,
+            [
+                "| 0-1 | Joint+Wrench | 1.0 | 2 | 0.500 | 0.990 | - |",
+                "| 2-3 | adaptation | 0.8 | 2 | 0.500 | 0.700 | 0.800 |",
+                "| 4-4 | Joint+Wrench (in progress) | 0.8 | 1 | - | 0.200 | - |",
+            ]
+        );
+        m.last_mut().unwrap().phase = "done".into();
+        let t = phase_table(&summarize(&m, 3));
+        assert!(
+            t.ends_with("| 4-4 | done | 0.8 | 1 | - | 0.200 | - |\n"),
+            "{t}"
         );
     }
 
