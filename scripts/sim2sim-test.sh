@@ -56,6 +56,9 @@ eps = [json.loads(l) for l in open(sys.argv[2])]
 assert len(eps) == 20, len(eps)
 goal_failed = sum(1 for e in eps if not e["stay"] and not e["success"])
 assert sum(d["goal_failure_reasons"].values()) == goal_failed, (d["goal_failure_reasons"], goal_failed)
+stay_failed = sum(1 for e in eps if e["stay"] and not e["success"])
+assert sum(d["stay_failure_reasons"].values()) == stay_failed, (d["stay_failure_reasons"], stay_failed)
+assert d["stay_failure_reasons"].keys() == d["goal_failure_reasons"].keys(), d
 assert all((e["failure"] is None) == e["success"] for e in eps), eps
 PY
 # (3) A teacher (pi_j, privileged o_priv built from MuJoCo's state): from the same settled stand

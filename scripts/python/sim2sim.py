@@ -869,12 +869,12 @@ def failure_reason(fell, broke, err, tol_p, ang, tol_r):
     return None
 
 
-def failure_reasons(results):
-    """Counts of the goal episodes' failure reasons (see failure_reason), as `warl eval`'s
-    goal_failure_reasons."""
+def failure_reasons(results, stay=False):
+    """Counts of the goal episodes' failure reasons (see failure_reason), or of the stay
+    episodes' with stay=True, as `warl eval`'s goal_failure_reasons / stay_failure_reasons."""
     out = {k: 0 for k in FAILURES}
     for r in results:
-        if not r["stay"] and r["failure"] is not None:
+        if r["stay"] == stay and r["failure"] is not None:
             out[r["failure"]] += 1
     return out
 
@@ -918,6 +918,7 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "mean_final_position_error_m": sum(errs) / len(errs) if errs else None,
         "final_orientation_error_deg": goal_split("final_orientation_error_deg"),
         "goal_failure_reasons": failure_reasons(results),
+        "stay_failure_reasons": failure_reasons(results, stay=True),
         "motion": {
             "target_change_rad2_per_step": (sum(r["target_change_rad2"] for r in results)
                                             / max(1, sum(r["length"] for r in results))),

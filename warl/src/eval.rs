@@ -314,6 +314,9 @@ struct EvalReport {
     /// failure that landed on the mark but turned reads `orientation`); the same keys as
     /// `scripts/sim2sim.sh` prints for MuJoCo.
     goal_failure_reasons: BTreeMap<&'static str, usize>,
+    /// The same count over the stay-in-place episodes (p* is the start: a stay failure that
+    /// drifted reads `position`, one that fell `fell`); sim2sim prints the same keys.
+    stay_failure_reasons: BTreeMap<&'static str, usize>,
     /// Dynamic tasks (Backflip, BarrelRoll): the rotation about the task axis at the end of
     /// each goal episode (deg), over the successes and the failures (Table III judges it).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -379,15 +382,17 @@ struct Stats {
     max: f64,
 }
 
-/// The goal episodes' failures counted by reason, every reason of the task's kind present.
-fn goal_failure_reasons(
+/// The failures of the goal episodes (`stay` false) or of the stay-in-place ones (`stay`
+/// true) counted by reason, every reason of the task's kind present.
+fn failure_reasons(
     kind: TaskKind,
     reports: &[EpisodeReport],
+    stay: bool,
 ) -> BTreeMap<&'static str, usize> {
     let mut out: BTreeMap<_, _> = Failure::all(kind).iter().map(|f| (f.name(), 0)).collect();
     for f in reports
         .iter()
-        .filter(|r| !r.stay_in_place)
+        .filter(|r| r.stay_in_place == stay)
         .filter_map(|r| r.failure)
     {
         *out.entry(f.name()).or_default() += 1;
@@ -1062,7 +1067,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 r.final_orientation_error_rad.map(f32::to_degrees)
             })
         }),
-        goal_failure_reasons: goal_failure_reasons(kind, &reports),
+        goal_failure_reasons: failure_reasons(kind, &reports, false),
+        stay_failure_reasons: failure_reasons(kind, &reports, true),
         rotation_deg: rotation_deg(&reports),
         imitation: shadow.as_ref().map(Shadow::report),
         footholds: foothold_use(&reports),

@@ -94,5 +94,16 @@ fn backflip_reports_the_rotation_and_island_traverse_the_footholds() {
     let expected = (goals * (1.0 - j["goal_success_rate"].as_f64().unwrap())).round() as u64;
     assert_eq!(failed, expected, "{j}");
     assert_eq!(reasons["orientation"], 0, "{j}");
+    // The stay episodes' failures, under the same keys, add up to theirs.
+    let stay = j["stay_failure_reasons"].as_object().unwrap();
+    assert_eq!(
+        stay.keys().collect::<Vec<_>>(),
+        reasons.keys().collect::<Vec<_>>(),
+        "{j}"
+    );
+    let stay_failed: u64 = stay.values().map(|v| v.as_u64().unwrap()).sum();
+    let stays = j["stay_episodes"].as_f64().unwrap();
+    let expected = (stays * (1.0 - j["stay_success_rate"].as_f64().unwrap())).round() as u64;
+    assert_eq!(stay_failed, expected, "{j}");
     assert!(j["final_orientation_error_deg"].is_object(), "{j}");
 }
