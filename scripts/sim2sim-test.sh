@@ -148,6 +148,26 @@ for engine, row in d["engines"].items():
 assert "base_velocity" in d["mean_abs_input_difference"], d["mean_abs_input_difference"].keys()
 print("velocity student: traces recompute in both engines;", {k: round(v[0], 3) for k, v in d["mean_abs_input_difference"].items()})
 PY
+# (5b) A student with `odometry = "pose"`: its command slot holds the odometry's offset and
+# then its attitude error (6 entries), which the runner must integrate from MuJoCo's state as
+# warl does from rapier's: both engines' traces recompute its actions.
+sed -e 's/^odometry.*/odometry = "pose"/' -e 's/^hidden = .*/hidden = [32]/' \
+    configs/train/default.toml > "$tmp/pose.toml"
+"$WARL_BIN" distill --teacher "$run" --task "$run/task.toml" --robot go2 --config "$tmp/pose.toml" \
+    --out "$tmp/pose" --iterations 2 --envs 8 --history 3 --no-progress 2> /dev/null
+"$WARL_BIN" export --checkpoint "$tmp/pose" --task "$run/task.toml" --out "$tmp/pose.onnx" > /dev/null
+swap_traces "$tmp/pose" "$tmp/pose.onnx" swap-pose
+python3 - "$tmp/swap-pose.json" "$tmp/mujoco-swap-pose.jsonl" "$tmp/rapier-swap-pose.jsonl" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read())
+for engine, row in d["engines"].items():
+    assert row["recomputed_max_abs_diff"] < 1e-3, (engine, row["recomputed_max_abs_diff"])
+for path in sys.argv[2:]:
+    rows = [json.loads(l) for l in open(path)]
+    assert rows and all(len(r["command"]) == 6 for r in rows), (path, rows[0].get("command"))
+print("pose student: traces recompute in both engines; command",
+      round(d["mean_abs_input_difference"]["command"][0], 4))
+PY
 # (6) Rotor inertia: the Go2 with `armature = 0.01` on every joint in its robot file and
 # multibody joints (the only rapier joints that model it); the scene passes it to MuJoCo, and
 # rapier and MuJoCo (1 ms) agree on the scripted crouch-and-jump within the tolerance, joints too.

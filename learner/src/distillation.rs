@@ -62,8 +62,10 @@ pub struct DistillConfig {
     /// The estimator's hidden layers.
     pub estimator_hidden: Vec<usize>,
     /// What the command slot holds after the start: `off` (the paper: no position signal;
-    /// the start's goal offset throughout) or `measured` (the offset to p* from odometry on
-    /// the measured base velocity, [`warl_policy::odometry`]; a deviation, needs `command`).
+    /// the start's goal offset throughout), `measured` (the offset to p* from odometry on
+    /// the measured base velocity, [`warl_policy::odometry`]; a deviation, needs `command`)
+    /// or `pose` (that offset, then the attitude error to q* from the same integrator: the
+    /// command slot grows to 6; a deviation, needs `command`).
     pub odometry: OdometrySource,
     /// Uniform noise on the o_prop the student reads while it is distilled (never on the
     /// teacher's observation, the estimator's target or the odometry): this level times

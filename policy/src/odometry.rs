@@ -32,11 +32,27 @@ pub enum OdometrySource {
     Off,
     /// The simulator's body-frame base velocity, as a state estimator would report it.
     Measured,
+    /// As `Measured`, and the attitude error to q* (upright at the start heading) after the
+    /// offset: o_priv's `orientation_error` as the same integrator estimates it (roll and
+    /// pitch from the projected gravity, yaw integrated). Without it a student cannot see
+    /// its heading, and one that turns on the spot (a stay episode, or after a landing) is
+    /// never corrected (results/sim2sim/README.md, session 37).
+    Pose,
 }
 
 impl OdometrySource {
     pub fn is_off(&self) -> bool {
         *self == Self::Off
+    }
+
+    /// Entries the command slot holds beyond the goal offset: 3 (the attitude error) for
+    /// `Pose`, 0 otherwise.
+    pub fn attitude_dim(&self) -> usize {
+        if *self == Self::Pose {
+            3
+        } else {
+            0
+        }
     }
 }
 
@@ -121,6 +137,14 @@ impl Odometry {
         rotate_inverse(t.yaw, pitch, roll, d)
     }
 
+    /// Robot `i`'s attitude error to q* = upright at the start heading, the rotation vector
+    /// of R^T with R = Rz(yaw) Ry(pitch) Rx(roll) (the shortest arc), as task.rs
+    /// `orientation_error(rot, q*)` gives it in o_priv; from its newest projected gravity.
+    pub fn attitude_error(&self, i: usize, g: [f32; 3]) -> [f32; 3] {
+        let (roll, pitch) = tilt(g);
+        rotation_vector_of_inverse(self.tracks[i].yaw, pitch, roll)
+    }
+
     /// Robot `i`'s position estimate in the start's heading frame (m).
     pub fn position(&self, i: usize) -> [f32; 3] {
         self.tracks[i].p
@@ -129,18 +153,20 @@ impl Odometry {
     /// One policy step of every robot from their raw observations (`stride` per robot,
     /// o_prop first, the body-frame base velocity at `v_at`): a robot that `restart`s begins
     /// anew with its row of `commands` (`n x 3`), the others integrate; returns each robot's
-    /// offset (`n x 3`), what the student's command slot holds.
+    /// offset, then with `attitude` its attitude error (`n x 3` or `n x 6`), what the
+    /// student's command slot holds.
     pub fn step_rows(
         &mut self,
         obs: &[f32],
         stride: usize,
         v_at: usize,
         commands: &[f32],
+        attitude: bool,
         restart: impl Fn(usize) -> bool,
     ) -> Vec<f32> {
         let n = self.tracks.len();
         debug_assert!(obs.len() == n * stride && commands.len() == n * 3);
-        let mut out = Vec::with_capacity(n * 3);
+        let mut out = Vec::with_capacity(n * if attitude { 6 } else { 3 });
         for i in 0..n {
             let row = &obs[i * stride..(i + 1) * stride];
             let three = |at: usize| [row[at], row[at + 1], row[at + 2]];
@@ -152,6 +178,9 @@ impl Odometry {
                 self.update(i, three(OMEGA_AT), g, three(v_at));
             }
             out.extend_from_slice(&self.offset(i, g));
+            if attitude {
+                out.extend_from_slice(&self.attitude_error(i, g));
+            }
         }
         out
     }
@@ -194,6 +223,30 @@ fn rotate_inverse(yaw: f32, pitch: f32, roll: f32, v: [f32; 3]) -> [f32; 3] {
     [b[0], cr * b[1] + sr * b[2], -sr * b[1] + cr * b[2]]
 }
 
+/// The rotation vector (axis times angle, the shortest arc) of (Rz(yaw) Ry(pitch) Rx(roll))^T.
+fn rotation_vector_of_inverse(yaw: f32, pitch: f32, roll: f32) -> [f32; 3] {
+    let (sr, cr) = (0.5 * roll).sin_cos();
+    let (sp, cp) = (0.5 * pitch).sin_cos();
+    let (sy, cy) = (0.5 * yaw).sin_cos();
+    // q = qz qy qx, then its conjugate.
+    let mut w = cy * cp * cr + sy * sp * sr;
+    let mut v = [
+        -(cy * cp * sr - sy * sp * cr),
+        -(cy * sp * cr + sy * cp * sr),
+        -(sy * cp * cr - cy * sp * sr),
+    ];
+    if w < 0.0 {
+        w = -w;
+        v = [-v[0], -v[1], -v[2]];
+    }
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if n < 1e-12 {
+        return [0.0; 3];
+    }
+    let k = 2.0 * n.atan2(w) / n;
+    [v[0] * k, v[1] * k, v[2] * k]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,6 +275,51 @@ mod tests {
         // Yaw alone turns x towards y.
         let v = rotate(std::f32::consts::FRAC_PI_2, 0.0, 0.0, [1.0, 0.0, 0.0]);
         assert!(close(v, [0.0, 1.0, 0.0], 1e-6), "{v:?}");
+    }
+
+    /// Rodrigues: v rotated by the rotation vector r.
+    fn rodrigues(r: [f32; 3], v: [f32; 3]) -> [f32; 3] {
+        let a = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+        if a < 1e-12 {
+            return v;
+        }
+        let k = [r[0] / a, r[1] / a, r[2] / a];
+        let kv = [
+            k[1] * v[2] - k[2] * v[1],
+            k[2] * v[0] - k[0] * v[2],
+            k[0] * v[1] - k[1] * v[0],
+        ];
+        let kd = k[0] * v[0] + k[1] * v[1] + k[2] * v[2];
+        let (s, c) = a.sin_cos();
+        [0, 1, 2].map(|j| v[j] * c + kv[j] * s + k[j] * kd * (1.0 - c))
+    }
+
+    #[test]
+    fn the_attitude_error_is_the_inverse_rotation_as_a_vector() {
+        // A turn alone: the error turns back.
+        let o = {
+            let mut o = Odometry::new(1, 0.02);
+            let level = gravity(0.0, 0.0, 0.0);
+            o.reset(0, [0.0; 3], [0.0, 0.0, 1.0], level, [0.0; 3]);
+            o.update(0, [0.0, 0.0, 1.0], level, [0.0; 3]);
+            o
+        };
+        let e = o.attitude_error(0, gravity(0.0, 0.0, 0.0));
+        assert!(close(e, [0.0, 0.0, -0.02], 1e-6), "{e:?}");
+        // Any attitude: the vector rotates like R^T, and is the shortest arc.
+        for &(y, p, r) in &[
+            (0.3f32, 0.4f32, -0.7f32),
+            (-2.0, -1.2, 2.5),
+            (3.1, 0.2, 0.1),
+        ] {
+            let e = rotation_vector_of_inverse(y, p, r);
+            let angle = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            assert!(angle <= std::f32::consts::PI + 1e-5, "{e:?}");
+            for v in [[1.0, 0.0, 0.0], [0.2, -0.5, 0.9]] {
+                let want = rotate_inverse(y, p, r, v);
+                assert!(close(rodrigues(e, v), want, 1e-5), "{y} {p} {r}: {e:?}");
+            }
+        }
     }
 
     #[test]
@@ -295,9 +393,9 @@ mod tests {
             obs[r * stride + 6] = 2.0; // v_x at v_at = 6
         }
         let cmd = [1.0, 0.0, 0.0, 3.0, 0.0, 0.0];
-        let off = o.step_rows(&obs, stride, 6, &cmd, |_| true);
+        let off = o.step_rows(&obs, stride, 6, &cmd, false, |_| true);
         assert_eq!(off, cmd.to_vec());
-        let off = o.step_rows(&obs, stride, 6, &[9.0; 6], |i| i == 1);
+        let off = o.step_rows(&obs, stride, 6, &[9.0; 6], false, |i| i == 1);
         assert!(
             close([off[0], off[1], off[2]], [0.0, 0.0, 0.0], 1e-6),
             "{off:?}"

@@ -47,6 +47,8 @@ PLACEMENT_CLEARANCE_M = 0.002
 ROBOT_BIT, TERRAIN_BIT = 1, 2
 # Cross-check tolerance on the base height, m.
 CROSS_CHECK_TOL_M = 0.05
+# The odometry's attitude error against MuJoCo's own (rad, ~3 deg).
+CROSS_CHECK_TOL_RAD = 0.05
 # Render size (--video, --filmstrip) and frames in the filmstrip.
 RENDER_W, RENDER_H = 480, 320
 FILMSTRIP_FRAMES = 8
@@ -96,6 +98,15 @@ def quat_mul(a, b):
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
     ])
+
+
+def orientation_error(quat, q_target):
+    """math.rs orientation_error: the rotation vector (shortest arc) of q^-1 q_target."""
+    e = quat_mul(quat_conj(quat), q_target)
+    if e[0] < 0:
+        e = -e
+    n = float(np.linalg.norm(e[1:]))
+    return (e[1:] / n) * 2.0 * math.atan2(n, float(e[0])) if n > 1e-12 else np.zeros(3)
 
 
 def quat_conj(q):
@@ -463,11 +474,7 @@ class World:
         velocity. Only a teacher (pi_j) reads it."""
         p, quat, rot = self.base_pose(d)
         dp = rot.T @ (target - p)
-        e = quat_mul(quat_conj(quat), q_target)
-        if e[0] < 0:
-            e = -e
-        n = float(np.linalg.norm(e[1:]))
-        e_vec = (e[1:] / n) * 2.0 * math.atan2(n, float(e[0])) if n > 1e-12 else np.zeros(3)
+        e_vec = orientation_error(quat, q_target)
         yaw = yaw_of(rot)
         sy, cy = math.sin(yaw), math.cos(yaw)
         heights = []
@@ -515,6 +522,7 @@ class Policy:
 
         self.teacher = "obs" in ins and "q_ref" in outs
         self.odometry = False
+        self.attitude = False
         self.velocity = False
         if self.teacher:
             layout = [(x.get("name"), x.get("size")) for x in scene["obs"].get("layout", [])]
@@ -543,9 +551,18 @@ class Policy:
             self.history = int(history)
         except (TypeError, ValueError):
             raise bad(f"history length {history!r} is not a number") from None
+        odometry = meta.get("odometry", "off").split(":")[0]
+        if odometry not in ("off", "measured", "pose"):
+            raise bad(f"its odometry is {odometry!r}; this runner knows \"off\", \"measured\" "
+                      "and \"pose\"")
+        if odometry != "off" and scene["task"]["kind"] != "goal":
+            raise bad("it integrates odometry towards a goal, and the task is not a goal task")
+        self.odometry = odometry != "off"
+        # `pose`: the command slot holds the attitude error after the offset.
+        self.attitude = odometry == "pose"
         checks = [
             ("prop_dim", h_shape[2], meta.get("prop_dim"), prop),
-            ("command_dim", c_shape[1], meta.get("command_dim"), cmd),
+            ("command_dim", c_shape[1], meta.get("command_dim"), cmd + (3 if self.attitude else 0)),
             ("joint count", q_shape[1], None, n),
         ]
         for what, dim, m_val, want in checks:
@@ -563,13 +580,7 @@ class Policy:
             raise bad(f"it was trained on robot `{meta['robot']}`")
         self.task = meta.get("task")
         self.name = meta.get("policy", "?")
-        self.prop, self.cmd_dim = prop, cmd
-        odometry = meta.get("odometry", "off").split(":")[0]
-        if odometry not in ("off", "measured"):
-            raise bad(f"its odometry is {odometry!r}; this runner knows \"off\" and \"measured\"")
-        if odometry == "measured" and scene["task"]["kind"] != "goal":
-            raise bad("it integrates odometry towards a goal, and the task is not a goal task")
-        self.odometry = odometry == "measured"
+        self.prop, self.cmd_dim = prop, cmd + (3 if self.attitude else 0)
         # `[distill] measured_velocity`: the body-frame base velocity as a third input.
         if "base_velocity" in ins:
             v_shape = ins["base_velocity"]
@@ -680,6 +691,28 @@ class Odometry:
     def offset(self, g):
         return self._rot(self.yaw, *self._tilt(g)).T @ (self.command - self.p)
 
+    def attitude_error(self, g):
+        """The rotation vector (shortest arc) of R^T, R = Rz(yaw) Ry(pitch) Rx(roll): o_priv's
+        orientation error to q* (upright at the start heading) as `odometry = "pose"` reads it
+        (warl_policy::odometry attitude_error)."""
+        roll, pitch = self._tilt(g)
+        sr, cr = math.sin(roll / 2), math.cos(roll / 2)
+        sp, cp = math.sin(pitch / 2), math.cos(pitch / 2)
+        sy, cy = math.sin(self.yaw / 2), math.cos(self.yaw / 2)
+        w = cy * cp * cr + sy * sp * sr
+        v = -np.array([cy * cp * sr - sy * sp * cr, cy * sp * cr + sy * cp * sr,
+                       sy * cp * cr - cy * sp * sr])
+        if w < 0:
+            w, v = -w, -v
+        n = float(np.linalg.norm(v))
+        return v * (2.0 * math.atan2(n, w) / n) if n > 1e-12 else np.zeros(3)
+
+    def slot(self, g, attitude=False):
+        """What the student's command slot holds: the offset, then with `attitude` the
+        attitude error."""
+        off = self.offset(g)
+        return np.concatenate([off, self.attitude_error(g)]) if attitude else off
+
 
 def axis_matrix(axis, angle):
     c, s = math.cos(angle), math.sin(angle)
@@ -736,7 +769,8 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
         idx = list(range(b0, min(b0 + batch, len(plans))))
         k = len(idx)
         hist = np.zeros((k, policy.history, policy.prop), np.float32)
-        cmd = np.stack([plans[i]["command"] for i in idx]).astype(np.float32)
+        cmd = np.zeros((k, policy.cmd_dim), np.float32)
+        cmd[:, :3] = np.stack([plans[i]["command"] for i in idx])
         need_priv = policy.teacher or imitation is not None
         priv = np.zeros((k, PRIV_DIM), np.float32) if need_priv else None
         odo = [None] * k
@@ -752,7 +786,7 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                 o = hist[e, -1]
                 odo[e] = Odometry(plans[i]["command"], world.policy_dt, o[0:3], o[3:6],
                                   world.base_velocity(d))
-                cmd[e] = odo[e].offset(hist[e, -1, 3:6])
+                cmd[e] = odo[e].slot(hist[e, -1, 3:6], policy.attitude)
             if priv is not None:
                 priv[e] = world.observe_priv(d, plans[i]["target"], q_target)
         record = record_first and b0 == 0
@@ -814,7 +848,7 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                     if odo[e] is not None:
                         o = hist[e, -1]
                         odo[e].update(o[0:3], o[3:6], world.base_velocity(d))
-                        cmd[e] = odo[e].offset(o[3:6])
+                        cmd[e] = odo[e].slot(o[3:6], policy.attitude)
                     if priv is not None:
                         priv[e] = world.observe_priv(d, plans[idx[e]]["target"], q_target)
             if record and length[0] == step:
@@ -1047,15 +1081,19 @@ def cross_check(world, scene):
         target = p0 + yaw_matrix(world.start_yaw) @ np.array([1.0, 0.0, 0.0])
         o = world.observe(d, 0)
         odo = Odometry([1.0, 0.0, 0.0], world.policy_dt, o[0:3], o[3:6], world.base_velocity(d))
-        odo_err = 0.0
+        odo_err, att_err = 0.0, 0.0
+        q_target = yaw_quat(world.start_yaw)
         for step, q_ref in enumerate(s["q_ref"]):
             heights.append(world.base_z(d))
             qs.append(d.qpos[world.qadr].copy())
             world.simulate(d, np.asarray(q_ref, float))
             o = world.observe(d, step + 1)
             odo.update(o[0:3], o[3:6], world.base_velocity(d))
-            p, _, rot = world.base_pose(d)
+            p, quat, rot = world.base_pose(d)
             odo_err = max(odo_err, float(np.abs(odo.offset(o[3:6]) - rot.T @ (target - p)).max()))
+            # `pose`'s attitude error against o_priv's orientation error.
+            att_err = max(att_err, float(np.abs(odo.attitude_error(o[3:6])
+                                                - orientation_error(quat, q_target)).max()))
         mj, rp = np.asarray(heights), np.asarray(s["base_height"], float)
         if len(mj) != len(rp):
             raise UserError(f"open-loop script `{s['name']}`: {len(s['q_ref'])} q_ref rows "
@@ -1078,6 +1116,7 @@ def cross_check(world, scene):
             "mujoco_start_height_m": float(mj[0]),
             "rapier_start_height_m": float(rp[0]),
             "odometry_max_abs_err_m": odo_err,
+            "odometry_attitude_max_abs_err_rad": att_err,
         })
         if s.get("q"):  # the joints' PD response, step by step (scenes before it had none)
             dq = np.abs(np.asarray(qs) - np.asarray(s["q"], float))
@@ -1096,6 +1135,7 @@ def cross_check(world, scene):
     out["tolerance_m"] = CROSS_CHECK_TOL_M
     out["ok"] = all(r["max_abs_diff_m"] <= CROSS_CHECK_TOL_M
                     and r["odometry_max_abs_err_m"] <= CROSS_CHECK_TOL_M
+                    and r["odometry_attitude_max_abs_err_rad"] <= CROSS_CHECK_TOL_RAD
                     for r in rows if r["asserted"])
     return out
 
@@ -1194,7 +1234,8 @@ def main(argv):
                       f"rapier {r['rapier_peak_m']:.3f} m; start {r['mujoco_start_height_m']:.3f}"
                       f" / {r['rapier_start_height_m']:.3f} m"
                       + ("" if r["asserted"] else " (reported, not asserted)"))
-            print("ok" if out["ok"] else f"FAIL: a base height or odometry difference above {CROSS_CHECK_TOL_M} m")
+            print("ok" if out["ok"] else "FAIL: a base height or odometry difference above "
+                  f"{CROSS_CHECK_TOL_M} m (attitude: {CROSS_CHECK_TOL_RAD} rad)")
         return 0 if out["ok"] else 1
 
     kind = scene["task"]["kind"]

@@ -152,21 +152,25 @@ impl PropNoise {
 
 /// What a student's command slot holds, step by step (`[distill] odometry`): the episode's
 /// command as the environment gives it (the start's goal offset), or the offset to p* that
-/// [`Odometry`] integrates from each robot's raw observation.
+/// [`Odometry`] integrates from each robot's raw observation (and with `pose` its attitude
+/// error after it).
 pub struct StudentCommands {
     /// The integrator and the base velocity's place in the raw observation.
     odometry: Option<(Odometry, usize)>,
+    /// `OdometrySource::Pose`: the attitude error follows the offset.
+    attitude: bool,
 }
 
 impl StudentCommands {
     pub fn new(source: OdometrySource, env: &VecEnv) -> Result<Self> {
         let odometry = match source {
             OdometrySource::Off => None,
-            OdometrySource::Measured => {
+            OdometrySource::Measured | OdometrySource::Pose => {
                 let c = &env.spec.cfg;
                 anyhow::ensure!(
                     !c.task.kind.is_dynamic(),
-                    "distill.odometry = \"measured\": task `{}` is a dynamic task, whose command is a turn, not a goal offset (use \"off\")",
+                    "distill.odometry = {:?}: task `{}` is a dynamic task, whose command is a turn, not a goal offset (use \"off\")",
+                    format!("{source:?}").to_lowercase(),
                     c.task.name
                 );
                 let (v_at, _) = warl_sim::task::obs_segment(
@@ -179,7 +183,15 @@ impl StudentCommands {
                 Some((Odometry::new(n, c.sim.policy_dt()), v_at))
             }
         };
-        Ok(Self { odometry })
+        Ok(Self {
+            odometry,
+            attitude: source == OdometrySource::Pose,
+        })
+    }
+
+    /// Entries per robot of [`Self::next`]: the goal offset, then the attitude error if any.
+    pub fn dim(&self) -> usize {
+        COMMAND_DIM + if self.attitude { 3 } else { 0 }
     }
 
     /// Every robot's command for its newest raw observation (`raw`, `n x obs_dim`); a robot
@@ -188,7 +200,9 @@ impl StudentCommands {
         let commands = env.commands();
         match &mut self.odometry {
             None => commands,
-            Some((odo, v_at)) => odo.step_rows(raw, env.obs_dim(), *v_at, &commands, restart),
+            Some((odo, v_at)) => {
+                odo.step_rows(raw, env.obs_dim(), *v_at, &commands, self.attitude, restart)
+            }
         }
     }
 }
@@ -321,7 +335,11 @@ pub fn run(a: DistillArgs) -> Result<()> {
         prop_dim,
         history: cfg.history,
         num_joints: nj,
-        command_dim: if cfg.command { COMMAND_DIM } else { 0 },
+        command_dim: if cfg.command {
+            COMMAND_DIM + cfg.odometry.attitude_dim()
+        } else {
+            0
+        },
         estimate_dim: if cfg.estimator { est_len } else { 0 },
         velocity_dim: if cfg.measured_velocity { est_len } else { 0 },
     };
@@ -365,7 +383,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
     }
     hist.set_commands(
         &commands.next(&env, env.observations(), |_| true),
-        COMMAND_DIM,
+        commands.dim(),
     )?;
     if let Some(v) = &mut velocity {
         v.set(&mut hist, env.observations(), od)?;
@@ -407,7 +425,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             }
             // The step's buffers are the env's observations (`out` borrows it).
             let c = commands.next(&env, env.observations(), |i| ended[i]);
-            hist.set_commands(&c, COMMAND_DIM)?;
+            hist.set_commands(&c, commands.dim())?;
             if let Some(v) = &mut velocity {
                 v.set(&mut hist, env.observations(), od)?;
             }
@@ -620,6 +638,57 @@ mod tests {
             "the robots moved: the offset changed by {moved} m"
         );
         assert!(worst < 0.05, "odometry off the true offset by {worst} m");
+    }
+
+    /// `pose` odometry, on a real rapier episode, adds o_priv's orientation error after the
+    /// offset to within a few degrees while the robots turn (roll and pitch are exact, the
+    /// yaw is integrated).
+    #[test]
+    fn pose_odometry_tracks_the_teachers_orientation_error() {
+        let mut cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
+        cfg.task.reset_velocity_noise_m_s = 0.5;
+        cfg.task.stay_probability = 0.0;
+        let n = 4;
+        let mut env = VecEnv::new(cfg, n, 1, 5, false).unwrap();
+        env.set_wrench_source(WrenchSource::None);
+        let (od, ad) = (env.obs_dim(), env.action_dim());
+        let seg = |name| {
+            warl_sim::task::obs_segment(env.spec.cfg.task.kind, 12, name)
+                .unwrap()
+                .0
+        };
+        let (dp_at, e_at) = (seg("goal_offset_body"), seg("orientation_error"));
+        let mut pose = StudentCommands::new(OdometrySource::Pose, &env).unwrap();
+        let mut measured = StudentCommands::new(OdometrySource::Measured, &env).unwrap();
+        assert_eq!((pose.dim(), measured.dim()), (6, 3));
+        let obs0 = env.observations().to_vec();
+        pose.next(&env, &obs0, |_| true);
+        measured.next(&env, &obs0, |_| true);
+        let (mut worst, mut turned, mut worst_dp) = (0.0f32, 0.0f32, 0.0f32);
+        for t in 0..100 {
+            let actions: Vec<f32> = (0..n * ad)
+                .map(|k| 0.6 * ((t as f32) * 0.3 + k as f32).sin())
+                .collect();
+            let out = env.step(&actions).unwrap();
+            let raw = out.obs.clone();
+            let c = pose.next(&env, &raw, |_| false);
+            let m = measured.next(&env, &raw, |_| false);
+            assert_eq!(c.len(), n * 6);
+            for i in 0..n {
+                let e = &raw[i * od + e_at..i * od + e_at + 3];
+                let dp = &raw[i * od + dp_at..i * od + dp_at + 3];
+                turned = turned.max(e.iter().map(|x| x * x).sum::<f32>().sqrt());
+                for k in 0..3 {
+                    worst = worst.max((c[i * 6 + 3 + k] - e[k]).abs());
+                    // The offset is the measured odometry's, unchanged.
+                    assert_eq!(c[i * 6 + k], m[i * 3 + k]);
+                    worst_dp = worst_dp.max((c[i * 6 + k] - dp[k]).abs());
+                }
+            }
+        }
+        assert!(turned > 0.1, "the robots turned or tilted: {turned} rad");
+        assert!(worst < 0.05, "attitude error off o_priv's by {worst} rad");
+        assert!(worst_dp < 0.05, "offset off by {worst_dp} m");
     }
 
     #[test]

@@ -11,7 +11,6 @@ use warl_curriculum::saved_wrench::{BlendParams, WrenchBuffer};
 use warl_curriculum::{SavedWrench, SwitchingCurriculum};
 use warl_policy::{ActorCritic, ObsNormalizer};
 use warl_sim::randomization::Interval;
-use warl_sim::task::COMMAND_DIM;
 use warl_sim::{EnvConfig, EpisodeReport, Failure, Randomization, TaskKind, VecEnv, WrenchSource};
 
 /// Which policy runs, and how its episodes start: shared by `warl eval` and `warl render`.
@@ -791,7 +790,8 @@ impl Driver {
             }
             norm.normalize(props)?;
             hist.push_rows(props, pd, restart);
-            hist.set_commands(&commands.next(env, obs, restart), COMMAND_DIM)?;
+            let dim = commands.dim();
+            hist.set_commands(&commands.next(env, obs, restart), dim)?;
             if let Some(v) = velocity {
                 v.set(hist, obs, od)?;
             }

@@ -4,7 +4,8 @@
 //! Two kinds of policy:
 //! * a `warl distill` student pi_s(a | o_prop history, command): inputs `o_prop_history`
 //!   `[batch, history, prop_dim]` (oldest step first; after a reset every slot holds the first
-//!   o_prop, as warl fills it), `command` `[batch, 3]` and, for a student distilled with
+//!   o_prop, as warl fills it), `command` `[batch, 3]` (`[batch, 6]` with `[distill] odometry =
+//!   "pose"`: the offset, then the attitude error) and, for a student distilled with
 //!   `[distill] measured_velocity`, `base_velocity` `[batch, 3]` (body frame, m/s);
 //! * a training run's joint policy pi_j(a | o_prop, o_priv): input `obs` `[batch, obs_dim]`
 //!   (privileged, so for sim2sim and analysis rather than a robot).
@@ -360,6 +361,7 @@ fn metadata(e: &Exportable, spec: &EnvSpec) -> Result<Vec<(String, String)>> {
             match e.odometry {
                 OdometrySource::Off => "off: `command` is the start's goal offset in the start's heading frame for the whole episode".into(),
                 OdometrySource::Measured => "measured: `command` is, at every step, the offset to p* in the body frame that dead reckoning gives: roll and pitch from the projected gravity, yaw integrated from the body rates (yaw += policy_dt (sin roll w_y + cos roll w_z) / max(cos pitch, 0.1)), position p += policy_dt Rz(yaw) Ry(pitch) Rx(roll) v_body with the measured body-frame base velocity, both 0 at the start; command = R^T (goal offset - p) (warl_policy::odometry)".to_string(),
+                OdometrySource::Pose => "pose: `command` is, at every step, the measured odometry's offset to p* (see \"measured\") and then the attitude error to q*, upright at the start heading: the rotation vector (axis times angle, shortest arc) of R^T with R = Rz(yaw) Ry(pitch) Rx(roll) from the same integrator (warl_policy::odometry)".to_string(),
             },
         ));
         if let Some(l) = e.estimator.last() {
@@ -490,10 +492,12 @@ pub fn run(a: ExportArgs) -> Result<()> {
         e.step_dim
     );
     if e.command_dim > 0 {
+        let want = COMMAND_DIM + e.odometry.attitude_dim();
         anyhow::ensure!(
-            e.command_dim == COMMAND_DIM,
-            "--checkpoint: a command of {} entries, warl's has {COMMAND_DIM}",
-            e.command_dim
+            e.command_dim == want,
+            "--checkpoint: a command of {} entries, warl's has {want} with odometry {:?}",
+            e.command_dim,
+            e.odometry
         );
     }
     if e.velocity_dim > 0 {

@@ -253,6 +253,38 @@ fn a_student_with_an_estimator_runs_in_tract_as_in_warl() {
 }
 
 #[test]
+fn a_pose_odometry_student_reads_six_command_entries_in_tract_as_in_warl() {
+    // `odometry = "pose"`: the command slot holds the offset and then the attitude error;
+    // distilled, evaluated and exported, its `command` input has 6 entries, and tract feeds
+    // them to the policy as warl does.
+    let tmp = TempDir::new("export-pose");
+    let out = distill_and_eval(
+        &tmp,
+        &[("distill.odometry", toml::Value::String("pose".into()))],
+    );
+    let meta = read_json(&out.join("student.json"));
+    assert_eq!(meta["dims"]["command_dim"], 6, "{meta}");
+    assert_eq!(meta["config"]["odometry"], "pose", "{meta}");
+    let (onnx, s) = export(&tmp, &out, "pose");
+    assert_eq!(
+        s["input_names"],
+        serde_json::json!(["o_prop_history", "command"])
+    );
+    use onnx_protobuf::Message;
+    let m = onnx_protobuf::ModelProto::parse_from_bytes(&std::fs::read(&onnx).unwrap()).unwrap();
+    let odometry = (m.metadata_props.iter())
+        .find(|e| e.key == "odometry")
+        .map(|e| e.value.clone());
+    assert!(
+        odometry.as_deref().is_some_and(|v| v.starts_with("pose:")),
+        "{odometry:?}"
+    );
+    let (da, dq) = tract_vs_warl(&onnx, &s);
+    assert!(da <= ACTION_RTOL, "actions differ by {da}");
+    assert!(dq <= Q_REF_ATOL, "q_ref differs by {dq}");
+}
+
+#[test]
 fn a_student_with_a_measured_velocity_runs_in_tract_as_in_warl() {
     // `[distill] measured_velocity = true`: the student reads the body-frame base velocity
     // after its command; distilled, evaluated, and exported with a third input that tract
