@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # An exported policy in a second ONNX runtime: `warl export` writes four committed HurdleJump
-# policies (s4's student and joint policy, the drc student with a velocity estimator, odometry and
+# policies (s4's student and joint policy, the drca student with a velocity estimator, odometry and
 # observation noise, and the drc student that reads the measured base velocity) with 1000
 # random inputs and warl's own outputs for them, and
 # onnxruntime (PyPI, pinned in scripts/python/requirements-onnx.txt, installed once into
@@ -29,7 +29,7 @@ trap 'rm -rf "$tmp"' EXIT
 run=results/hurdle-jump-go2-s4
 status=0
 for c in "$run/student:student" "$run:joint_policy" \
-    "results/hurdle-jump-go2-s4-drc/student-noise2:student_noise2" \
+    "results/hurdle-jump-go2-s4-drca/student-noise2:student_noise2" \
     "results/hurdle-jump-go2-s4-drc/student-velocity:student_velocity"; do
     ckpt=${c%%:*} name=${c##*:}
     "$WARL_BIN" export --checkpoint "$ckpt" --task "$run/task.toml" --out "$tmp/$name.onnx" \
