@@ -185,5 +185,13 @@ assert d["ok"], d
 # The joints follow too: 0.085 rad apart with the rotors in both engines, 0.163 if MuJoCo's had none.
 (jump,) = [r for r in d["cross_check"] if r["name"] == "crouch_jump"]
 assert jump["max_abs_joint_diff_rad"] < 0.12, jump
+# The dither (targets flipped every policy step about the stand) is measured, not asserted:
+# both engines report how far the joints and the base follow it, and the base's roll agrees
+# (1.97 against 1.85 rad/s RMS at 1 ms; its pitch is MuJoCo's soft-contact rocking, 0.76 / 0.40).
+(dither,) = [r for r in d["cross_check"] if r["name"] == "dither"]
+assert not dither["asserted"], dither
+w = dither["base_omega_rms_rad_s"]
+assert abs(w["mujoco"][0] - w["rapier"][0]) < 0.3 * w["rapier"][0], w
+assert dither["joint_change_rad2"]["targets"] > 1.0 > dither["joint_change_rad2"]["mujoco"], dither
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

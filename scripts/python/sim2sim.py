@@ -1074,7 +1074,7 @@ def cross_check(world, scene):
     rows = []
     for s in scripts:
         world.restore(d)
-        heights, qs = [], []
+        heights, qs, omegas = [], [], []
         # The odometry a `measured` student reads, against MuJoCo's own offset to a point 1 m
         # ahead of the start, in the body frame (o_priv's goal offset).
         p0, _, _ = world.base_pose(d)
@@ -1086,6 +1086,7 @@ def cross_check(world, scene):
         for step, q_ref in enumerate(s["q_ref"]):
             heights.append(world.base_z(d))
             qs.append(d.qpos[world.qadr].copy())
+            omegas.append(d.qvel[world.bv + 3:world.bv + 6].copy())
             world.simulate(d, np.asarray(q_ref, float))
             o = world.observe(d, step + 1)
             odo.update(o[0:3], o[3:6], world.base_velocity(d))
@@ -1122,6 +1123,18 @@ def cross_check(world, scene):
             dq = np.abs(np.asarray(qs) - np.asarray(s["q"], float))
             rows[-1]["max_abs_joint_diff_rad"] = float(dq.max())
             rows[-1]["mean_abs_joint_diff_rad"] = float(dq.mean())
+            # How far the joints move per policy step (as `motion`'s target change: the sum
+            # over joints of the squared change, averaged over steps), in each engine, and how
+            # much the targets do: for `dither` their ratio is each engine's gain at the
+            # policy's Nyquist rate.
+            def per_step(x):
+                return float((np.diff(np.asarray(x, float), axis=0) ** 2).sum(1).mean())
+            rows[-1]["joint_change_rad2"] = {"mujoco": per_step(qs), "rapier": per_step(s["q"]),
+                                             "targets": per_step(s["q_ref"])}
+        if s.get("omega"):  # the base's rocking: its angular velocity's RMS, roll pitch yaw
+            def rms(x):
+                return np.sqrt((np.asarray(x, float) ** 2).mean(0)).tolist()
+            rows[-1]["base_omega_rms_rad_s"] = {"mujoco": rms(omegas), "rapier": rms(s["omega"])}
     out = {"cross_check": rows, "engine": f"mujoco {mujoco.__version__}"}
     sr = scene.get("start_rapier")
     if sr:

@@ -44,18 +44,24 @@ pub struct Script {
     /// Whether MuJoCo must agree within the tolerance (`ok`); a script that is not asserted
     /// is measured and reported only.
     pub asserted: bool,
+    /// Flip the offsets' sign every policy step (a period-2 dither, at the policy's Nyquist
+    /// rate): the legs' response to the target alternation a chattering policy feeds them.
+    pub alternate: bool,
 }
 
 /// The open-loop scripts: the settled stand, a crouch then a full extension (both held to
 /// the tolerance in CI), and `stop_slam`, two full extensions with the calves' targets at their
 /// upper stops and a deep crouch between, the saturated targets the learned jumps start with
 /// (results/sim2sim/README.md: their first targets sit at the joints' range ends); measured
-/// and reported only.
-pub const OPEN_LOOP: [Script; 3] = [
+/// and reported only; and `dither`, the stand's targets flipped by a small offset every policy
+/// step, the alternation both engines' policies settle into at the stand (results/sim2sim/
+/// README.md, "The stance chatter"): how far each engine's joints follow it, measured only.
+pub const OPEN_LOOP: [Script; 4] = [
     Script {
         name: "stand",
         phases: &[(1.0, [0.0, 0.0, 0.0])],
         asserted: true,
+        alternate: false,
     },
     Script {
         name: "crouch_jump",
@@ -65,6 +71,7 @@ pub const OPEN_LOOP: [Script; 3] = [
             (1.0, [0.0, 0.0, 0.0]),
         ],
         asserted: true,
+        alternate: false,
     },
     Script {
         name: "stop_slam",
@@ -75,6 +82,13 @@ pub const OPEN_LOOP: [Script; 3] = [
             (1.0, [0.0, 0.0, 0.0]),
         ],
         asserted: false,
+        alternate: false,
+    },
+    Script {
+        name: "dither",
+        phases: &[(1.0, [0.1, 0.15, 0.25])],
+        asserted: false,
+        alternate: true,
     },
 ];
 
@@ -85,6 +99,7 @@ fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
         name,
         phases,
         asserted,
+        alternate,
     } in OPEN_LOOP
     {
         let mut env = VecEnv::new(cfg.clone(), 1, 1, 0, false)?;
@@ -93,24 +108,31 @@ fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
         let nj = env.num_joints();
         let r = &cfg.robot;
         let lam = cfg.sim.lambda_joint;
-        let (mut q_refs, mut heights, mut qs) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut q_refs, mut heights, mut qs, mut omegas) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for k in 0..steps {
             let t = k as f32 * spec_dt;
             let off = phases
                 .iter()
                 .find(|(until, _)| t < *until)
                 .map_or([0.0; 3], |p| p.1);
+            let sign = if alternate && k % 2 == 1 { -1.0 } else { 1.0 };
+            let off = off.map(|o| sign * o);
             // Eq. (2) inverted: the action whose q_ref is q_def + offset (within its range).
             let a: Vec<f32> = (0..nj).map(|j| off[j % 3] / (r.q_range[j] * lam)).collect();
             let mut q_ref = vec![0.0f32; nj];
             env.spec.joint_targets(&a, lam, &mut q_ref);
-            heights.push(env.envs()[0].rw.torso().translation().z);
+            let torso = env.envs()[0].rw.torso();
+            heights.push(torso.translation().z);
+            // The base angular velocity in the body frame (o_prop's first entries).
+            let w = torso.rotation().inverse() * torso.angvel();
+            omegas.push([w.x, w.y, w.z]);
             qs.push(env.envs()[0].joint_positions().to_vec());
             q_refs.push(q_ref);
             env.step(&a)?;
         }
         out.push(
-            serde_json::json!({"name": name, "asserted": asserted, "q_ref": q_refs, "base_height": heights, "q": qs}),
+            serde_json::json!({"name": name, "asserted": asserted, "q_ref": q_refs, "base_height": heights, "q": qs, "omega": omegas}),
         );
     }
     Ok(out)

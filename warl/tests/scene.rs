@@ -43,7 +43,7 @@ fn the_scene_has_the_terrain_the_start_and_the_open_loop_heights() {
     let z0 = s["start_rapier"]["base_pos"][2].as_f64().unwrap();
     assert!((z0 - 0.30).abs() < 0.03, "settled base {z0}");
     let scripts = s["open_loop"].as_array().unwrap();
-    assert_eq!(scripts.len(), 3);
+    assert_eq!(scripts.len(), 4);
     let q_hi: Vec<f64> = s["robot"]["q_hi"]
         .as_array()
         .unwrap()
@@ -77,6 +77,28 @@ fn the_scene_has_the_terrain_the_start_and_the_open_loop_heights() {
                     (2..12).step_by(3).all(at_stop),
                     "calves never near the stop"
                 );
+                assert_eq!(o["asserted"], false);
+            }
+            // The targets flip about the stand every step; the legs barely follow at 25 Hz
+            // but the base rocks (its angular velocity, one row per step, is in the script).
+            "dither" => {
+                let r = o["q_ref"].as_array().unwrap();
+                let thigh = |k: usize| r[k][1].as_f64().unwrap();
+                assert!(
+                    (thigh(0) - thigh(1)).abs() > 0.25,
+                    "targets do not alternate"
+                );
+                assert!((thigh(0) - thigh(2)).abs() < 1e-6, "period 2");
+                assert!(h.iter().all(|z| (z - z0).abs() < 0.03), "{h:?}");
+                let w = o["omega"].as_array().unwrap();
+                assert_eq!(w.len(), 50);
+                let roll_rms = (w
+                    .iter()
+                    .map(|x| x[0].as_f64().unwrap().powi(2))
+                    .sum::<f64>()
+                    / 50.0)
+                    .sqrt();
+                assert!(roll_rms > 0.5, "the base does not rock: {roll_rms}");
                 assert_eq!(o["asserted"], false);
             }
             n => panic!("unknown script {n}"),
