@@ -157,8 +157,8 @@ impl PropNoise {
 pub struct StudentCommands {
     /// The integrator and the base velocity's place in the raw observation.
     odometry: Option<(Odometry, usize)>,
-    /// `OdometrySource::Pose`: the attitude error follows the offset.
-    attitude: bool,
+    /// What the command slot holds (`Pose`: the attitude error follows the offset).
+    source: OdometrySource,
 }
 
 impl StudentCommands {
@@ -183,15 +183,12 @@ impl StudentCommands {
                 Some((Odometry::new(n, c.sim.policy_dt()), v_at))
             }
         };
-        Ok(Self {
-            odometry,
-            attitude: source == OdometrySource::Pose,
-        })
+        Ok(Self { odometry, source })
     }
 
     /// Entries per robot of [`Self::next`]: the goal offset, then the attitude error if any.
     pub fn dim(&self) -> usize {
-        COMMAND_DIM + if self.attitude { 3 } else { 0 }
+        COMMAND_DIM + self.source.attitude_dim()
     }
 
     /// Every robot's command for its newest raw observation (`raw`, `n x obs_dim`); a robot
@@ -200,9 +197,14 @@ impl StudentCommands {
         let commands = env.commands();
         match &mut self.odometry {
             None => commands,
-            Some((odo, v_at)) => {
-                odo.step_rows(raw, env.obs_dim(), *v_at, &commands, self.attitude, restart)
-            }
+            Some((odo, v_at)) => odo.step_rows(
+                raw,
+                env.obs_dim(),
+                *v_at,
+                &commands,
+                self.source == OdometrySource::Pose,
+                restart,
+            ),
         }
     }
 }
@@ -595,17 +597,32 @@ mod tests {
         assert!(moved >= 3 * 29, "noise on every noisy entry: {moved}");
     }
 
+    /// Four Go2s on HurdleJump, goal episodes only, started at up to 0.5 m/s, no wrench: the
+    /// odometry tests' robots.
+    fn wobble_env(seed: u64) -> VecEnv {
+        let mut cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
+        cfg.task.reset_velocity_noise_m_s = 0.5;
+        cfg.task.stay_probability = 0.0;
+        let mut env = VecEnv::new(cfg, 4, 1, seed, false).unwrap();
+        env.set_wrench_source(WrenchSource::None);
+        env
+    }
+
+    /// A wobble: each joint swings at its own phase (the robots stamp, slide and turn by up to
+    /// ~3 rad/s). Step `t`'s actions for every robot.
+    fn wobble(t: usize, len: usize) -> Vec<f32> {
+        (0..len)
+            .map(|k| 0.6 * ((t as f32) * 0.3 + k as f32).sin())
+            .collect()
+    }
+
     /// Measured odometry, run on a real rapier episode, gives the teacher's own o_priv goal
     /// offset (its position error in the body frame) to within centimetres: the student's
     /// command slot then holds what the teacher reads as Delta p, no more.
     #[test]
     fn measured_odometry_tracks_the_teachers_goal_offset() {
-        let mut cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
-        cfg.task.reset_velocity_noise_m_s = 0.5;
-        cfg.task.stay_probability = 0.0;
-        let n = 4;
-        let mut env = VecEnv::new(cfg, n, 1, 3, false).unwrap();
-        env.set_wrench_source(WrenchSource::None);
+        let mut env = wobble_env(3);
+        let n = env.num_envs();
         let (od, ad) = (env.obs_dim(), env.action_dim());
         let (dp_at, _) =
             warl_sim::task::obs_segment(env.spec.cfg.task.kind, 12, "goal_offset_body").unwrap();
@@ -615,13 +632,8 @@ mod tests {
         let first = commands.next(&env, &obs0, |_| true);
         assert_eq!(off.next(&env, &obs0, |_| true), env.commands());
         let (mut worst, mut moved) = (0.0f32, 0.0f32);
-        // A wobble: each joint swings at its own phase for 2 s (the robots stamp, slide and
-        // turn by up to ~3 rad/s).
         for t in 0..100 {
-            let actions: Vec<f32> = (0..n * ad)
-                .map(|k| 0.6 * ((t as f32) * 0.3 + k as f32).sin())
-                .collect();
-            let out = env.step(&actions).unwrap();
+            let out = env.step(&wobble(t, n * ad)).unwrap();
             assert!(out.terminated.iter().chain(&out.truncated).all(|e| !e));
             let raw = out.obs.clone();
             let c = commands.next(&env, &raw, |_| false);
@@ -645,12 +657,8 @@ mod tests {
     /// yaw is integrated).
     #[test]
     fn pose_odometry_tracks_the_teachers_orientation_error() {
-        let mut cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
-        cfg.task.reset_velocity_noise_m_s = 0.5;
-        cfg.task.stay_probability = 0.0;
-        let n = 4;
-        let mut env = VecEnv::new(cfg, n, 1, 5, false).unwrap();
-        env.set_wrench_source(WrenchSource::None);
+        let mut env = wobble_env(5);
+        let n = env.num_envs();
         let (od, ad) = (env.obs_dim(), env.action_dim());
         let seg = |name| {
             warl_sim::task::obs_segment(env.spec.cfg.task.kind, 12, name)
@@ -666,10 +674,7 @@ mod tests {
         measured.next(&env, &obs0, |_| true);
         let (mut worst, mut turned, mut worst_dp) = (0.0f32, 0.0f32, 0.0f32);
         for t in 0..100 {
-            let actions: Vec<f32> = (0..n * ad)
-                .map(|k| 0.6 * ((t as f32) * 0.3 + k as f32).sin())
-                .collect();
-            let out = env.step(&actions).unwrap();
+            let out = env.step(&wobble(t, n * ad)).unwrap();
             let raw = out.obs.clone();
             let c = pose.next(&env, &raw, |_| false);
             let m = measured.next(&env, &raw, |_| false);
