@@ -80,6 +80,16 @@ pub struct DistillConfig {
     /// false, the default, is the paper's pi_s(a | o_prop); a deviation for sim2sim
     /// (docs/deviations.md, "Teacher-student"). Excludes `estimator` (which infers it).
     pub measured_velocity: bool,
+    /// lambda_T of CAPS's temporal smoothness (Mysore et al. 2021): the loss adds lambda_T
+    /// times the mean squared change of the student's joint action between consecutive steps
+    /// of one robot (each action clamped to eq. (2)'s bound first, as the targets are). The
+    /// teachers alternate their targets every step at the stand, which MuJoCo's soft
+    /// contacts turn into a rocking base (results/sim2sim/README.md, "The stance chatter");
+    /// a student asked to be smooth need not copy that. 0, the default, is the paper's plain
+    /// imitation; a deviation for sim2sim (docs/deviations.md, "Teacher-student").
+    /// With an estimator the previous step's action reads the estimator's output for that
+    /// step; the estimator still learns from its own target only.
+    pub temporal_smoothness: f32,
 }
 
 impl Default for DistillConfig {
@@ -101,6 +111,7 @@ impl Default for DistillConfig {
             odometry: OdometrySource::Off,
             observation_noise: 0.0,
             measured_velocity: false,
+            temporal_smoothness: 0.0,
         }
     }
 }
@@ -143,6 +154,11 @@ impl DistillConfig {
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad("learning_rate", "must be finite and > 0");
+        }
+        if !(self.temporal_smoothness.is_finite()
+            && (0.0..=100.0).contains(&self.temporal_smoothness))
+        {
+            return bad("temporal_smoothness", "must be in [0, 100]");
         }
         if !(self.observation_noise.is_finite() && (0.0..=5.0).contains(&self.observation_noise)) {
             return bad(
@@ -188,15 +204,25 @@ pub struct DistillStats {
     /// The estimator's mean squared error over this iteration's new rows, before training
     /// on them (None: no estimator).
     pub estimate_loss_new: Option<f32>,
+    /// The student's mean squared action change between consecutive steps over this
+    /// iteration's new rows, before training (the quantity `temporal_smoothness` weighs;
+    /// measured whether or not it is on).
+    pub action_change_new: f32,
 }
 
-/// Rows of one iteration: student inputs, teacher labels, estimator targets.
+/// Rows of one iteration: student inputs, teacher labels, estimator targets, and each row's
+/// predecessor (the same robot's row one step earlier in this iteration, [`NO_PREV`] at the
+/// iteration's first step and after an episode ended).
 #[derive(Debug, Default)]
 struct Rows {
     x: Vec<f32>,
     y: Vec<f32>,
     v: Vec<f32>,
+    prev: Vec<u32>,
 }
+
+/// A row without a predecessor.
+const NO_PREV: u32 = u32::MAX;
 
 /// DAgger: the student, its optimiser, the aggregated dataset and the mixing of actions.
 #[derive(Debug)]
@@ -207,6 +233,10 @@ pub struct Distillation {
     saturation: Option<f32>,
     /// This iteration's rows, not yet trained on.
     pending: Rows,
+    /// Where the last [`Self::act`]'s rows start in `pending`, and for how many robots.
+    last_act: Option<(usize, usize)>,
+    /// Robots whose episode ended since the last [`Self::act`] ([`Self::episodes_ended`]).
+    ended: Vec<bool>,
     dataset: VecDeque<Rows>,
     /// One stream for the mixing and the minibatch shuffles, in that order.
     rng: ChaCha8Rng,
@@ -234,6 +264,8 @@ impl Distillation {
             student,
             saturation,
             pending: Rows::default(),
+            last_act: None,
+            ended: Vec::new(),
             dataset: VecDeque::new(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED),
             iteration: 0,
@@ -300,6 +332,18 @@ impl Distillation {
         let nj = d.num_joints;
         let beta = self.beta();
         let mut actions = self.student.act(inputs, n)?;
+        let start = self.pending.y.len() / nj;
+        for i in 0..n {
+            let prev = match self.last_act {
+                Some((s, m)) if m == n && !self.ended.get(i).copied().unwrap_or(false) => {
+                    (s + i) as u32
+                }
+                _ => NO_PREV,
+            };
+            self.pending.prev.push(prev);
+        }
+        self.last_act = Some((start, n));
+        self.ended.clear();
         self.pending.x.extend_from_slice(inputs);
         self.pending.y.extend_from_slice(teacher);
         self.pending.v.extend_from_slice(estimate);
@@ -309,6 +353,12 @@ impl Distillation {
             }
         }
         Ok(actions)
+    }
+
+    /// Robots whose episode ended in the step after the last [`Self::act`] (`ended[i]`):
+    /// their next row has no predecessor for the temporal smoothness.
+    pub fn episodes_ended(&mut self, ended: &[bool]) {
+        self.ended = ended.to_vec();
     }
 
     /// Ends the iteration: adds its rows to the dataset (dropping the oldest iteration
@@ -324,8 +374,17 @@ impl Distillation {
                 "distillation update: no rows recorded since the last one (call act first)".into(),
             ));
         }
+        self.last_act = None;
         let loss_new = self.loss(&new.x, &new.y, rows)?;
         let estimate_loss_new = self.estimate_loss(&new.x, &new.v, rows)?;
+        let action_change_new = {
+            let y = self.student.act(&new.x, rows)?;
+            let pairs: Vec<(usize, usize)> = (0..rows)
+                .filter(|&r| new.prev[r] != NO_PREV)
+                .map(|r| (r, new.prev[r] as usize))
+                .collect();
+            action_change(&y, &pairs, nj, self.saturation)
+        };
         self.dataset.push_back(new);
         while self.dataset.len() > self.cfg.dataset_iterations {
             self.dataset.pop_front();
@@ -339,19 +398,30 @@ impl Distillation {
         let dataset_rows = index.len();
         let (mut loss_sum, mut batches) = (0.0f64, 0usize);
         let mut batch = Rows::default();
+        let smooth = self.cfg.temporal_smoothness > 0.0;
+        let (mut x_prev, mut linked) = (Vec::new(), Vec::new());
         for _ in 0..self.cfg.epochs {
             index.shuffle(&mut self.rng);
             for chunk in index.chunks(self.cfg.minibatch) {
                 batch.x.clear();
                 batch.y.clear();
                 batch.v.clear();
-                for &(k, r) in chunk {
+                x_prev.clear();
+                linked.clear();
+                for (j, &(k, r)) in chunk.iter().enumerate() {
                     let b = &self.dataset[k];
                     batch.x.extend_from_slice(&b.x[r * din..(r + 1) * din]);
                     batch.y.extend_from_slice(&b.y[r * nj..(r + 1) * nj]);
                     batch.v.extend_from_slice(&b.v[r * ed..(r + 1) * ed]);
+                    if smooth && b.prev[r] != NO_PREV {
+                        let p = b.prev[r] as usize;
+                        x_prev.extend_from_slice(&b.x[p * din..(p + 1) * din]);
+                        linked.push(j);
+                    }
                 }
-                loss_sum += self.train_step(&batch.x, &batch.y, &batch.v, chunk.len())? as f64;
+                let prev = smooth.then_some((&x_prev[..], &linked[..]));
+                loss_sum +=
+                    self.train_step_with(&batch.x, &batch.y, &batch.v, chunk.len(), prev)? as f64;
                 batches += 1;
             }
         }
@@ -361,6 +431,7 @@ impl Distillation {
             loss_train: (loss_sum / batches.max(1) as f64) as f32,
             dataset_rows,
             estimate_loss_new,
+            action_change_new,
         })
     }
 
@@ -397,7 +468,30 @@ impl Distillation {
         estimate: &[f32],
         n: usize,
     ) -> Result<f32> {
+        self.train_step_with(x, target, estimate, n, None)
+    }
+
+    /// [`Self::train_step`], and with `prev` (`(x_prev, linked)`: the inputs one step
+    /// earlier of the rows `linked` names, in that order) the temporal smoothness term,
+    /// `temporal_smoothness` times the mean squared clamped action change of those pairs,
+    /// its gradient through both steps' forward passes (CAPS's L_T).
+    pub fn train_step_with(
+        &mut self,
+        x: &[f32],
+        target: &[f32],
+        estimate: &[f32],
+        n: usize,
+        prev: Option<(&[f32], &[usize])>,
+    ) -> Result<f32> {
         let d = self.student.dims();
+        if let Some((xp, linked)) = prev {
+            check_len("previous inputs", xp.len(), linked.len() * d.input_dim())?;
+            if let Some(&j) = linked.iter().find(|&&j| j >= n) {
+                return Err(LearnerError::InvalidInput(format!(
+                    "temporal smoothness: linked row {j} of a batch of {n}"
+                )));
+            }
+        }
         let nj = d.num_joints;
         check_len("student target", target.len(), n * nj)?;
         check_len("estimator target", estimate.len(), n * d.estimate_dim)?;
@@ -428,17 +522,47 @@ impl Distillation {
             }
         };
         let mlp = self.student.mlp();
+        // With the smoothness term the previous steps' rows ride in the same pass, after
+        // this batch's: one forward, one backward.
+        let (input, m) = match prev {
+            Some((xp, linked)) if !linked.is_empty() => {
+                let m = linked.len();
+                let before = match self.student.estimator() {
+                    None => self.student.input(xp, m)?,
+                    Some(_) => self
+                        .student
+                        .policy_input(xp, &self.student.estimate(xp, m)?, m)?,
+                };
+                (Tensor::cat(&[&input, &before], 0)?, m)
+            }
+            _ => (input, 0),
+        };
         let (y, tape) = mlp.forward_train(&input)?;
         let y = with_slice(&y, |s| s.to_vec())?;
-        let loss = mse(&y, target, self.saturation);
+        let loss = mse(&y[..n * nj], target, self.saturation);
         // d/dy mean((y - t)^2) = 2 (y - t) / (n * num_joints).
-        let k = 2.0 / y.len() as f32;
-        let dy: Vec<f32> = y
+        let k = 2.0 / (n * nj) as f32;
+        let mut dy: Vec<f32> = y[..n * nj]
             .iter()
             .zip(target)
             .map(|(a, b)| k * err(*a, *b, self.saturation))
             .collect();
-        let dy = Tensor::from_vec(dy, (n, nj), &Device::Cpu)?;
+        dy.resize((n + m) * nj, 0.0);
+        if let Some((_, linked)) = prev.filter(|_| m > 0) {
+            // lambda_T mean((c(y_t) - c(y_{t-1}))^2), c the clamp to the bound: the gradient
+            // flows where an action is inside it.
+            let (lam, sat) = (self.cfg.temporal_smoothness, self.saturation);
+            let k = 2.0 * lam / (m * nj) as f32;
+            for (q, &j) in linked.iter().enumerate() {
+                for a in 0..nj {
+                    let (now, before) = (y[j * nj + a], y[(n + q) * nj + a]);
+                    let diff = clamp(now, sat) - clamp(before, sat);
+                    dy[j * nj + a] += k * diff * inside(now, sat);
+                    dy[(n + q) * nj + a] -= k * diff * inside(before, sat);
+                }
+            }
+        }
+        let dy = Tensor::from_vec(dy, (n + m, nj), &Device::Cpu)?;
         push_grads(&mut grads, mlp.backward(&tape, &dy)?)?;
         params.extend(mlp.named_vars());
         self.adam.step(&params, &grads)?;
@@ -466,6 +590,34 @@ pub fn mse(y: &[f32], t: &[f32], saturation: Option<f32>) -> f32 {
         .map(|(a, b)| (err(*a, *b, saturation) as f64).powi(2))
         .sum();
     (s / y.len().max(1) as f64) as f32
+}
+
+/// Mean squared clamped action change over `pairs` (row, its predecessor) of `y`
+/// (`rows x nj`); 0 without pairs.
+fn action_change(y: &[f32], pairs: &[(usize, usize)], nj: usize, saturation: Option<f32>) -> f32 {
+    let s: f64 = pairs
+        .iter()
+        .flat_map(|&(r, p)| {
+            (0..nj).map(move |a| {
+                (clamp(y[r * nj + a], saturation) - clamp(y[p * nj + a], saturation)) as f64
+            })
+        })
+        .map(|d| d * d)
+        .sum();
+    (s / (pairs.len() * nj).max(1) as f64) as f32
+}
+
+/// An action clamped to the saturation bound (unchanged without one).
+fn clamp(y: f32, saturation: Option<f32>) -> f32 {
+    saturation.map_or(y, |m| y.clamp(-m, m))
+}
+
+/// 1 where the clamp passes the gradient (inside the bound), else 0.
+fn inside(y: f32, saturation: Option<f32>) -> f32 {
+    match saturation {
+        Some(m) if y.abs() >= m => 0.0,
+        _ => 1.0,
+    }
 }
 
 /// Student output minus label, saturation-aware (see [`Distillation::new`]).
@@ -545,6 +697,96 @@ mod tests {
         assert!(e.contains("warm start") && e.contains("hidden"), "{e}");
         let mut other = trainer(StudentDims { history: 3, ..d }, &[16], 3e-3, None);
         assert!(other.warm_start(copy(), 0).is_err());
+    }
+
+    /// A teacher that flips its action every step (as the teachers do at the stand) and
+    /// inputs that tell the parity: the plain student copies the flip, the one with
+    /// `temporal_smoothness` flips far less but still leans the teacher's way; rows after an
+    /// ended episode have no predecessor.
+    #[test]
+    fn temporal_smoothness_damps_a_teacher_that_flips_every_step() {
+        let (n, steps) = (32, 20);
+        let run = |lambda: f32, end_every_step: bool, estimator: bool| {
+            let d = StudentDims {
+                estimate_dim: usize::from(estimator),
+                ..dims()
+            };
+            let cfg = DistillConfig {
+                estimator,
+                estimator_hidden: vec![8],
+                hidden: vec![32],
+                learning_rate: 3e-3,
+                beta_iterations: 0,
+                temporal_smoothness: lambda,
+                epochs: 4,
+                minibatch: 128,
+                ..Default::default()
+            };
+            let mut s = Distillation::new(cfg, d, Some(1.0), 3).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut last = None;
+            for _ in 0..40 {
+                for k in 0..steps {
+                    let parity = if k % 2 == 0 { 1.0f32 } else { -1.0 };
+                    let x: Vec<f32> = (0..n * d.input_dim())
+                        .map(|j| {
+                            if j % d.input_dim() == 0 {
+                                parity
+                            } else {
+                                rng.random_range(-0.1..0.1)
+                            }
+                        })
+                        .collect();
+                    let t = vec![0.5 * parity; n * d.num_joints];
+                    let v = vec![parity; n * d.estimate_dim];
+                    s.act(&x, &t, &v, n).unwrap();
+                    if end_every_step {
+                        s.episodes_ended(&vec![true; n]);
+                    }
+                }
+                last = Some(s.update().unwrap());
+            }
+            let x: Vec<f32> = (0..d.input_dim())
+                .map(|j| if j == 0 { 1.0 } else { 0.0 })
+                .collect();
+            (
+                last.unwrap().action_change_new,
+                s.student().act(&x, 1).unwrap()[0],
+            )
+        };
+        let (plain, plain_even) = run(0.0, false, false);
+        let (smooth, smooth_even) = run(1.0, false, false);
+        assert!(plain > 0.7, "the plain student copies the flip: {plain}");
+        assert!(
+            smooth < 0.25 * plain,
+            "smooth {smooth} against plain {plain}"
+        );
+        assert!(
+            plain_even > 0.4 && smooth_even > 0.02,
+            "{plain_even} {smooth_even}"
+        );
+        assert!(
+            smooth_even < 0.3,
+            "the smooth one flips less: {smooth_even}"
+        );
+        // No predecessors, no smoothness: the flip is copied again and nothing is measured.
+        let (none, none_even) = run(1.0, true, false);
+        assert_eq!(none, 0.0);
+        assert!(none_even > 0.4, "{none_even}");
+        // With an estimator (the previous step's action reads its estimate) the same.
+        let (est_plain, _) = run(0.0, false, true);
+        let (est_smooth, _) = run(1.0, false, true);
+        assert!(
+            est_smooth < 0.25 * est_plain,
+            "{est_smooth} against {est_plain}"
+        );
+        // A bad weight is refused, naming the field.
+        let bad = DistillConfig {
+            temporal_smoothness: -1.0,
+            ..Default::default()
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("distill.temporal_smoothness"), "{e}");
     }
 
     #[test]

@@ -84,6 +84,9 @@ struct DistillLine {
     /// the teacher's normalised units; absent without an estimator).
     #[serde(skip_serializing_if = "Option::is_none")]
     estimate_loss_new: Option<f32>,
+    /// The student's mean squared (clamped) action change between consecutive steps on this
+    /// iteration's new rows, before training: what `temporal_smoothness` weighs.
+    action_change_new: f32,
     episodes: usize,
     /// Success of the episodes that ended this iteration (mixed control while beta > 0).
     success_rate: Option<f64>,
@@ -421,6 +424,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             let ended: Vec<bool> = (out.terminated.iter().zip(&out.truncated))
                 .map(|(t, u)| *t || *u)
                 .collect();
+            dagger.episodes_ended(&ended);
             match &mut noise {
                 Some(z) => hist.push_rows(z.rows(&out.obs, od, &norm)?, od, |i| ended[i]),
                 None => hist.push_rows(&obs, od, |i| ended[i]),
@@ -442,6 +446,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             loss_train: stats.loss_train,
             dataset_rows: stats.dataset_rows,
             estimate_loss_new: stats.estimate_loss_new,
+            action_change_new: stats.action_change_new,
             episodes,
             success_rate: (episodes > 0).then(|| successes as f64 / episodes as f64),
             collect_time_s,
