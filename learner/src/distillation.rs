@@ -375,16 +375,15 @@ impl Distillation {
             ));
         }
         self.last_act = None;
-        let loss_new = self.loss(&new.x, &new.y, rows)?;
+        // One forward over the new rows for both figures (as `loss` computes it).
+        let y = self.student.act(&new.x, rows)?;
+        let loss_new = mse(&y, &new.y, self.saturation);
+        let pairs: Vec<(usize, usize)> = (0..rows)
+            .filter(|&r| new.prev[r] != NO_PREV)
+            .map(|r| (r, new.prev[r] as usize))
+            .collect();
+        let action_change_new = action_change(&y, &pairs, nj, self.saturation);
         let estimate_loss_new = self.estimate_loss(&new.x, &new.v, rows)?;
-        let action_change_new = {
-            let y = self.student.act(&new.x, rows)?;
-            let pairs: Vec<(usize, usize)> = (0..rows)
-                .filter(|&r| new.prev[r] != NO_PREV)
-                .map(|r| (r, new.prev[r] as usize))
-                .collect();
-            action_change(&y, &pairs, nj, self.saturation)
-        };
         self.dataset.push_back(new);
         while self.dataset.len() > self.cfg.dataset_iterations {
             self.dataset.pop_front();
