@@ -358,7 +358,8 @@ impl Distillation {
     /// Robots whose episode ended in the step after the last [`Self::act`] (`ended[i]`):
     /// their next row has no predecessor for the temporal smoothness.
     pub fn episodes_ended(&mut self, ended: &[bool]) {
-        self.ended = ended.to_vec();
+        self.ended.clear();
+        self.ended.extend_from_slice(ended);
     }
 
     /// Ends the iteration: adds its rows to the dataset (dropping the oldest iteration

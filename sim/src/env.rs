@@ -458,9 +458,7 @@ impl Env {
             let rot = *self.rw.torso().rotation();
             self.rw.apply(&self.tau, wrench.to_world(rot));
             self.rw.step();
-            let torso = self.rw.torso();
-            let w_body = torso.rotation().inverse() * torso.angvel();
-            self.theta += w_body.dot(axis) * dt;
+            self.theta += self.rw.torso_angvel_body().dot(axis) * dt;
         }
         self.rw.joint_state(&mut self.q, &mut self.qd);
         self.last_wrench = wrench;

@@ -588,6 +588,12 @@ impl RobotWorld {
         &self.world.bodies[self.handles.torso]
     }
 
+    /// The torso's angular velocity in its own frame (o_prop's first entries).
+    pub fn torso_angvel_body(&self) -> Vector {
+        let torso = self.torso();
+        torso.rotation().inverse() * torso.angvel()
+    }
+
     /// Number of feet touching the terrain (0: the robot is in the air).
     pub fn foot_contacts(&self) -> u32 {
         self.touching(&self.handles.foot_colliders)

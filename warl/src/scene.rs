@@ -122,10 +122,9 @@ fn open_loop(cfg: &EnvConfig) -> Result<Vec<serde_json::Value>> {
             let a: Vec<f32> = (0..nj).map(|j| off[j % 3] / (r.q_range[j] * lam)).collect();
             let mut q_ref = vec![0.0f32; nj];
             env.spec.joint_targets(&a, lam, &mut q_ref);
-            let torso = env.envs()[0].rw.torso();
-            heights.push(torso.translation().z);
-            // The base angular velocity in the body frame (o_prop's first entries).
-            let w = torso.rotation().inverse() * torso.angvel();
+            let rw = &env.envs()[0].rw;
+            heights.push(rw.torso().translation().z);
+            let w = rw.torso_angvel_body();
             omegas.push([w.x, w.y, w.z]);
             qs.push(env.envs()[0].joint_positions().to_vec());
             q_refs.push(q_ref);
