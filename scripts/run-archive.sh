@@ -5,7 +5,7 @@
 #   scripts/run-archive.sh commit RUN [--optimizer]  runs/RUN -> results/RUN: the latest checkpoint
 #                                                     only (with Adam's state if --optimizer, for a
 #                                                     run that will be resumed), configs, plots,
-#                                                     metrics.jsonl gzipped
+#                                                     evals*.txt, README.md, metrics.jsonl gzipped
 #
 # results/ keeps what reproduces and evaluates a run, not every checkpoint: one model (~2-3 MB),
 # its normaliser (inside checkpoint_N.json) and, for a run still in progress, its optimiser
@@ -68,6 +68,9 @@ commit() {
     [ ! -f "$src/$f" ] || cp "$src/$f" "$dst/"
   done
   cp "$src"/*.png "$dst/" 2>/dev/null || true
+  # Evals (`warl eval ... > runs/RUN/evals_N.txt`) and the run's README travel with it.
+  cp "$src"/evals*.txt "$dst/" 2>/dev/null || true
+  [ ! -f "$src/README.md" ] || cp "$src/README.md" "$dst/"
   gzip -9c "$src/metrics.jsonl" > "$dst/metrics.jsonl.gz"
   chmod -R u+w,a+r "$dst"
   echo "committed $src -> $dst at iteration $((10#$n))${opt:+ with its optimiser} ($(du -sh "$dst" | cut -f1)); git add $dst to stage it"
