@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # scripts/run-archive.sh round trip on a committed run: restore into a scratch runs/, commit it
-# back into a scratch results/; the metrics, model and checkpoint index must come back byte for
-# byte, and the refusals (an existing run, a missing run, a missing optimiser) must fire.
+# back into a scratch results/; the metrics, model, checkpoint index, evals and README must come
+# back byte for byte, and the refusals (an existing run, a missing run, a missing optimiser) must fire.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${1:-island-traverse-go2-n05}
@@ -25,6 +25,10 @@ for f in $(cd "results/$RUN/checkpoints" && ls); do
 done
 cmp -s <(gzip -dc "results/$RUN/metrics.jsonl.gz") <(gzip -dc "$RESULTS_DIR/$RUN/metrics.jsonl.gz") || fail "metrics differ after the round trip"
 [ "$(ls "$RESULTS_DIR/$RUN/checkpoints" | grep -c model_)" = 1 ] || fail "more than one model committed"
+# The evals and the README travel with the run (both written in runs/ while it trains).
+for f in $(cd "results/$RUN" && ls evals*.txt README.md 2>/dev/null); do
+  cmp -s "results/$RUN/$f" "$RESULTS_DIR/$RUN/$f" || fail "$f did not come back after the round trip"
+done
 if [ ! -e "$RUNS_DIR/$RUN/checkpoints/optimizer_"*.safetensors ] && bash scripts/run-archive.sh commit "$RUN" --optimizer 2>/dev/null; then
   fail "--optimizer committed a run without its optimiser"
 fi
