@@ -171,6 +171,20 @@ struct BenchSimArgs {
 /// threads cost no CPU; 16 keeps a worker free for up to ~12 actor shards per process.
 const ZENOH_RX_THREADS: usize = 16;
 
+/// Runs an async command on a multi-thread runtime (zenoh needs one). The runtime is shut
+/// down with a timeout, not dropped: a role stopped while zenoh's blocking `open` waits for
+/// its router leaves that thread behind, and a plain drop would wait for it forever.
+fn run_async<T>(f: impl std::future::Future<Output = Result<T>>) -> Result<T> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    let r = rt.block_on(f);
+    rt.shutdown_timeout(std::time::Duration::from_secs(5));
+    r
+}
+
 fn main() -> Result<()> {
     // Before any thread starts: keep the learner's large tensor buffers for reuse.
     warl_policy::tune_allocator();
@@ -189,31 +203,24 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let rt = || {
-        tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .context("tokio runtime")
-    };
     match cli.cmd {
         Cmd::Explore(a) => cmd_explore(a),
         Cmd::Bench(BenchCmd::Sim(a)) => cmd_bench_sim(a),
         Cmd::Bench(BenchCmd::Ppo(a)) => cmd_bench_ppo(a),
-        Cmd::Bench(BenchCmd::Iteration(a)) => rt()?.block_on(bench_iteration::run(a)),
-        Cmd::Train(a) => rt()?.block_on(roles::train(a)),
-        Cmd::Router(a) => rt()?.block_on(roles::router(a)),
-        Cmd::Learner(a) => rt()?.block_on(roles::learner(a)),
-        Cmd::Curriculum(a) => rt()?.block_on(roles::curriculum(a)),
-        Cmd::Actor(a) => rt()?.block_on(roles::actor(a)),
+        Cmd::Bench(BenchCmd::Iteration(a)) => run_async(bench_iteration::run(a)),
+        Cmd::Train(a) => run_async(roles::train(a)),
+        Cmd::Router(a) => run_async(roles::router(a)),
+        Cmd::Learner(a) => run_async(roles::learner(a)),
+        Cmd::Curriculum(a) => run_async(roles::curriculum(a)),
+        Cmd::Actor(a) => run_async(roles::actor(a)),
         Cmd::Eval(a) => eval::run(a),
         Cmd::Export(a) => export::run(a),
         Cmd::Scene(a) => scene::run(a),
         Cmd::Distill(a) => distill::run(a),
         Cmd::Render(a) => render::run(a),
         Cmd::Plot(a) => report::plot(a),
-        Cmd::Watch(a) => rt()?.block_on(report::watch(a)),
-        Cmd::Probe(a) => rt()?.block_on(probe::probe(a)),
+        Cmd::Watch(a) => run_async(report::watch(a)),
+        Cmd::Probe(a) => run_async(probe::probe(a)),
     }
 }
 

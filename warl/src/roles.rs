@@ -10,7 +10,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tracing::{info, warn};
 
-use crate::train::{shutdown_on_signals, BusArgs, RunArgs};
+use crate::train::{open_unless_stopped, shutdown_on_signals, BusArgs, RunArgs};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -236,9 +236,11 @@ pub async fn router(a: RouterArgs) -> Result<()> {
     if cfg.listen.is_empty() && cfg.config_file.is_none() {
         cfg.listen = vec!["tcp/0.0.0.0:7447".into()];
     }
-    let s = warl_bus::open(&cfg).await?;
-    info!(locators = ?warl_bus::locators(&s).await, "router up");
     let stop = shutdown_on_signals();
+    let Some(s) = open_unless_stopped(&cfg, &stop).await? else {
+        return Ok(());
+    };
+    info!(locators = ?warl_bus::locators(&s).await, "router up");
     while !stop.load(Ordering::Relaxed) {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
@@ -255,8 +257,10 @@ pub async fn learner(a: LearnerArgs) -> Result<()> {
         );
     }
     plan.write_snapshot(&a.run.robot, &a.run.task, a.resume)?;
-    let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
+    let Some(s) = open_unless_stopped(&a.bus.config()?, &stop).await? else {
+        return Ok(());
+    };
     let r = warl_learner::service::run_learner(
         s,
         plan.learner_config(a.resume, a.fine_tune),
@@ -290,8 +294,10 @@ pub async fn curriculum(a: CurriculumArgs) -> Result<()> {
             state.display()
         );
     }
-    let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
+    let Some(s) = open_unless_stopped(&a.bus.config()?, &stop).await? else {
+        return Ok(());
+    };
     let c =
         warl_curriculum::service::run_curriculum(s, plan.curriculum_config(a.resume), stop).await?;
     info!(
@@ -344,8 +350,10 @@ pub async fn actor(a: ActorArgs) -> Result<()> {
         );
         cfg.test_scale_rewards = Some(k);
     }
-    let s = warl_bus::open(&a.bus.config()?).await?;
     let stop = shutdown_on_signals();
+    let Some(s) = open_unless_stopped(&a.bus.config()?, &stop).await? else {
+        return Ok(());
+    };
     let r = warl_actor::run_actor(s, cfg, stop).await?;
     info!(
         iterations = r.iterations,

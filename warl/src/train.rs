@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use tracing::info;
+use tracing::{info, warn};
 use warl_bus::BusConfig;
 use warl_curriculum::{CurriculumConfig, Mode};
 use warl_learner::PpoConfig;
@@ -468,26 +468,67 @@ impl Plan {
 }
 
 /// Sets the flag on SIGINT or SIGTERM.
+///
+/// The handlers are registered before this returns, not in the spawned task: a signal that
+/// came between the call and the task's first poll would otherwise take the default action
+/// and end the process by signal, with nothing saved (a role stopped while it starts up).
 pub fn shutdown_on_signals() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
     let f = flag.clone();
-    tokio::spawn(async move {
-        #[cfg(unix)]
-        {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("SIGTERM handler");
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = term.recv() => {}
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match (
+            signal(SignalKind::terminate()),
+            signal(SignalKind::interrupt()),
+        ) {
+            (Ok(mut term), Ok(mut int)) => {
+                tokio::spawn(async move {
+                    tokio::select! {
+                        _ = term.recv() => {}
+                        _ = int.recv() => {}
+                    }
+                    info!("shutdown requested");
+                    f.store(true, Ordering::Relaxed);
+                });
+            }
+            (Err(e), _) | (_, Err(e)) => {
+                warn!(error = %e, "no signal handler: SIGTERM and SIGINT end this process as they come")
             }
         }
-        #[cfg(not(unix))]
+    }
+    #[cfg(not(unix))]
+    tokio::spawn(async move {
         let _ = tokio::signal::ctrl_c().await;
         info!("shutdown requested");
         f.store(true, Ordering::Relaxed);
     });
     flag
+}
+
+/// Opens a role's session unless `stop` is set first: a client waits in `open` until its
+/// router is reachable, and a SIGTERM in that wait must end the role cleanly (`None`).
+///
+/// zenoh's `open(..).await` blocks the thread that awaits it (its future is
+/// `ready(wait())`), so the open runs in a task of its own and this one watches the flag. A
+/// role that stops here leaves that task blocked: main's runtime is shut down with a timeout.
+pub async fn open_unless_stopped(
+    cfg: &BusConfig,
+    stop: &AtomicBool,
+) -> Result<Option<warl_bus::zenoh::Session>> {
+    let cfg = cfg.clone();
+    let mut open = tokio::spawn(async move { warl_bus::open(&cfg).await });
+    loop {
+        tokio::select! {
+            r = &mut open => return Ok(Some(r.context("the task opening the session")??)),
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {
+                if stop.load(Ordering::Relaxed) {
+                    info!("stopped before the session opened");
+                    return Ok(None);
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]

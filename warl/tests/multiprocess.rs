@@ -459,6 +459,47 @@ fn an_actor_sending_absurd_rollouts_is_quarantined_and_the_run_goes_on() {
     eprintln!("quarantine test: {:?}", t0.elapsed());
 }
 
+/// SIGTERM while a role starts up: the clients wait in `open` for a router that is not there,
+/// the router is stopped as it opens its session. Each exits with status 0 (no default
+/// signal death: the handlers are in place before the session is opened).
+#[test]
+fn roles_signalled_while_they_open_their_session_exit_cleanly() {
+    let r = Roles::new("multiprocess-early-stop", 5.0);
+    let mut learner = r.spawn("learner", "learner", &[]);
+    let mut curriculum = r.spawn("curriculum", "curriculum", &[]);
+    let mut actor = r.spawn("actor-x", "actor", &["--id", "actor-x"]);
+    // The router listens on another port: nobody here reaches it.
+    let mut a = args(&["router", "--listen"]);
+    a.push(format!("tcp/127.0.0.1:{}", free_port()));
+    let mut router = Proc::spawn("router", &a, r.tmp.path());
+    let opening = |p: &Proc| p.stderr_text().contains("opening zenoh session");
+    for p in [&mut learner, &mut curriculum, &mut actor, &mut router] {
+        let t = Instant::now();
+        while !opening(p) {
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "{} never began to open its session\n{}",
+                p.name,
+                p.log_tail(20)
+            );
+            assert!(
+                p.try_status().is_none(),
+                "{} exited\n{}",
+                p.name,
+                p.log_tail(20)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    // The clients have been waiting for their router a while; the router may still be opening.
+    std::thread::sleep(Duration::from_millis(500));
+    stop_cleanly(&mut [&mut router, &mut learner, &mut curriculum, &mut actor]);
+    assert!(
+        metrics(&r.run_dir).is_empty(),
+        "no iteration ran without a router"
+    );
+}
+
 #[test]
 fn probe_finds_a_live_role_and_fails_for_a_missing_one() {
     let r = Roles::new("multiprocess-probe", 5.0);
