@@ -472,25 +472,21 @@ fn roles_signalled_while_they_open_their_session_exit_cleanly() {
     let mut a = args(&["router", "--listen"]);
     a.push(format!("tcp/127.0.0.1:{}", free_port()));
     let mut router = Proc::spawn("router", &a, r.tmp.path());
-    let opening = |p: &Proc| p.stderr_text().contains("opening zenoh session");
-    for p in [&mut learner, &mut curriculum, &mut actor, &mut router] {
-        let t = Instant::now();
-        while !opening(p) {
-            assert!(
-                t.elapsed() < Duration::from_secs(60),
-                "{} never began to open its session\n{}",
-                p.name,
-                p.log_tail(20)
-            );
-            assert!(
-                p.try_status().is_none(),
-                "{} exited\n{}",
-                p.name,
-                p.log_tail(20)
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
+    // Read from the log files by name: `wait_for` holds the processes themselves.
+    let opening = |name: &str| {
+        std::fs::read_to_string(r.tmp.join(format!("{name}.err")))
+            .is_ok_and(|t| t.contains("opening zenoh session"))
+    };
+    wait_for(
+        "every role to begin opening its session",
+        Duration::from_secs(60),
+        &mut [&mut learner, &mut curriculum, &mut actor, &mut router],
+        || {
+            ["learner", "curriculum", "actor-x", "router"]
+                .into_iter()
+                .all(opening)
+        },
+    );
     // The clients have been waiting for their router a while; the router may still be opening.
     std::thread::sleep(Duration::from_millis(500));
     stop_cleanly(&mut [&mut router, &mut learner, &mut curriculum, &mut actor]);
