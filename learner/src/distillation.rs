@@ -74,6 +74,15 @@ pub struct DistillConfig {
     /// rad/s on the joint velocities). 0, the default, is the paper's (silent) rule; a
     /// deviation for sim2sim (docs/deviations.md, "Teacher-student").
     pub observation_noise: f32,
+    /// A per-episode offset on the joint positions the student reads while it is distilled:
+    /// every joint's reading is shifted by one draw, uniform in +-this (rad), held for the
+    /// episode and drawn anew at each start (an encoder's calibration error, where
+    /// `observation_noise` is fresh every step and averages out over the history). The two
+    /// engines' settled stances differ by ~0.045 rad RMS per joint with both robots still
+    /// (results/sim2sim/README.md, session 42), which per-step noise of +-0.02 rad never
+    /// showed the student. 0, the default, is the paper's rule; a deviation for sim2sim
+    /// (docs/deviations.md, "Teacher-student").
+    pub joint_offset_rad: f32,
     /// The student reads the measured base linear velocity (body frame, m/s, as a robot's
     /// state estimator reports it: o_priv's last segment, raw) after the command, with
     /// uniform noise of +-0.1 m/s times `observation_noise` (legged_gym's `lin_vel` scale).
@@ -110,6 +119,7 @@ impl Default for DistillConfig {
             estimator_hidden: vec![256, 128],
             odometry: OdometrySource::Off,
             observation_noise: 0.0,
+            joint_offset_rad: 0.0,
             measured_velocity: false,
             temporal_smoothness: 0.0,
         }
@@ -165,6 +175,9 @@ impl DistillConfig {
                 "observation_noise",
                 "must be in [0, 5] (a level on legged_gym's scales)",
             );
+        }
+        if !(self.joint_offset_rad.is_finite() && (0.0..=0.5).contains(&self.joint_offset_rad)) {
+            return bad("joint_offset_rad", "must be in [0, 0.5] rad");
         }
         for (f, v) in [
             ("iterations", self.iterations as usize),
@@ -942,6 +955,15 @@ mod tests {
             },
             "distill.envs",
         );
+        for bad in [f32::NAN, -0.01, 0.6] {
+            refused(
+                DistillConfig {
+                    joint_offset_rad: bad,
+                    ..d()
+                },
+                "distill.joint_offset_rad",
+            );
+        }
         refused(
             DistillConfig {
                 estimator: true,

@@ -94,58 +94,111 @@ struct DistillLine {
     learn_time_s: f64,
 }
 
+/// o_prop's joint-position segment (`warl_sim::task::obs_layout`), where
+/// `[distill] joint_offset_rad` acts.
+const JOINT_POSITION: &str = "joint_position_minus_q_def";
+
 /// legged_gym's `noise_scales` (at `noise_level` 1) in o_prop's raw units, per segment of
 /// `warl_sim::task::obs_layout`; `[distill] observation_noise` multiplies them. The phase
 /// variable is a clock, not a sensor: no noise.
 pub const O_PROP_NOISE: [(&str, f32); 4] = [
     ("base_angular_velocity_body", 0.2),
     ("projected_gravity", 0.05),
-    ("joint_position_minus_q_def", 0.01),
+    (JOINT_POSITION, 0.01),
     ("joint_velocity", 1.5),
 ];
 
-/// The student's view of o_prop under `[distill] observation_noise`: each row's o_prop plus
-/// uniform noise in +-level x [`O_PROP_NOISE`], then the teacher's normaliser.
+/// The student's view of o_prop under `[distill] observation_noise` and `joint_offset_rad`:
+/// each row's o_prop plus uniform noise in +-level x [`O_PROP_NOISE`], fresh every step, plus
+/// its robot's joint-position offset of this episode, then the teacher's normaliser.
 struct PropNoise {
     /// Per o_prop entry: the half-width of its noise.
     scale: Vec<f32>,
+    /// Per o_prop entry: the half-width of its per-episode offset (the joint positions).
+    offset_scale: Vec<f32>,
+    /// Per robot, per o_prop entry: this episode's offset (empty until the first rows).
+    offsets: Vec<f32>,
     rng: rand_chacha::ChaCha8Rng,
     rows: Vec<f32>,
 }
 
 impl PropNoise {
-    /// None at level 0 (the student reads what the teacher reads).
-    fn new(level: f32, env: &VecEnv, prop_dim: usize, seed: u64) -> Option<Self> {
-        if level == 0.0 {
+    /// None at level 0 with no offset (the student reads what the teacher reads).
+    fn new(
+        level: f32,
+        joint_offset: f32,
+        env: &VecEnv,
+        prop_dim: usize,
+        seed: u64,
+    ) -> Option<Self> {
+        if level == 0.0 && joint_offset == 0.0 {
             return None;
         }
         let c = &env.spec.cfg;
-        let mut scale = Vec::with_capacity(prop_dim);
+        let (mut scale, mut offset_scale) =
+            (Vec::with_capacity(prop_dim), Vec::with_capacity(prop_dim));
         for (name, size) in warl_sim::task::obs_layout(c.task.kind, c.robot.num_joints()) {
             let s = O_PROP_NOISE
                 .iter()
                 .find(|(n, _)| *n == name)
                 .map_or(0.0, |(_, s)| level * s);
             scale.extend(std::iter::repeat_n(s, size));
+            let o = if name == JOINT_POSITION {
+                joint_offset
+            } else {
+                0.0
+            };
+            offset_scale.extend(std::iter::repeat_n(o, size));
         }
         scale.truncate(prop_dim);
+        offset_scale.truncate(prop_dim);
         Some(Self {
             scale,
+            offset_scale,
+            offsets: Vec::new(),
             rng: <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed ^ 0x6e6f_6973),
             rows: Vec::new(),
         })
     }
 
-    /// `raw` (`n x od` observations) with noise on every row's o_prop, normalised.
-    fn rows(&mut self, raw: &[f32], od: usize, norm: &ObsNormalizer) -> Result<&[f32]> {
+    /// `raw` (`n x od` observations) with noise on every row's o_prop, normalised. A robot
+    /// that `restart`s (and every robot at the first call) draws its offset anew.
+    fn rows(
+        &mut self,
+        raw: &[f32],
+        od: usize,
+        norm: &ObsNormalizer,
+        restart: impl Fn(usize) -> bool,
+    ) -> Result<&[f32]> {
         use rand::Rng;
+        let pd = self.scale.len();
+        let n = raw.len() / od;
+        let first = self.offsets.len() != n * pd;
+        if first {
+            self.offsets = vec![0.0; n * pd];
+        }
+        for i in 0..n {
+            if first || restart(i) {
+                for (o, s) in self.offsets[i * pd..(i + 1) * pd]
+                    .iter_mut()
+                    .zip(&self.offset_scale)
+                {
+                    *o = if *s > 0.0 {
+                        self.rng.random_range(-*s..*s)
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        }
         self.rows.clear();
         self.rows.extend_from_slice(raw);
-        for row in self.rows.chunks_mut(od) {
-            for (x, s) in row.iter_mut().zip(&self.scale) {
+        for (row, offset) in self.rows.chunks_mut(od).zip(self.offsets.chunks(pd)) {
+            for ((x, s), o) in row.iter_mut().zip(&self.scale).zip(offset) {
                 if *s > 0.0 {
                     *x += self.rng.random_range(-*s..*s);
                 }
+                *x += o;
             }
         }
         norm.normalize(&mut self.rows)?;
@@ -378,12 +431,20 @@ pub fn run(a: DistillArgs) -> Result<()> {
         Ok(())
     };
     let mut commands = StudentCommands::new(cfg.odometry, &env)?;
-    let mut noise = PropNoise::new(cfg.observation_noise, &env, prop_dim, a.seed);
+    let mut noise = PropNoise::new(
+        cfg.observation_noise,
+        cfg.joint_offset_rad,
+        &env,
+        prop_dim,
+        a.seed,
+    );
     let mut velocity =
         StudentVelocity::new(&dims, &env, cfg.observation_noise * VELOCITY_NOISE, a.seed)?;
     normalize(env.observations(), &mut obs)?;
     match &mut noise {
-        Some(z) => hist.push_rows(z.rows(env.observations(), od, &norm)?, od, |_| true),
+        Some(z) => hist.push_rows(z.rows(env.observations(), od, &norm, |_| true)?, od, |_| {
+            true
+        }),
         None => hist.push_rows(&obs, od, |_| true),
     }
     hist.set_commands(
@@ -426,7 +487,9 @@ pub fn run(a: DistillArgs) -> Result<()> {
                 .collect();
             dagger.episodes_ended(&ended);
             match &mut noise {
-                Some(z) => hist.push_rows(z.rows(&out.obs, od, &norm)?, od, |i| ended[i]),
+                Some(z) => {
+                    hist.push_rows(z.rows(&out.obs, od, &norm, |i| ended[i])?, od, |i| ended[i])
+                }
                 None => hist.push_rows(&obs, od, |i| ended[i]),
             }
             // The step's buffers are the env's observations (`out` borrows it).
@@ -570,8 +633,8 @@ mod tests {
         let env = VecEnv::new(cfg, 3, 1, 0, false).unwrap();
         let (od, nj) = (env.obs_dim(), env.num_joints());
         let (prop_dim, _) = warl_sim::task::obs_dims(env.spec.cfg.task.kind, nj);
-        assert!(PropNoise::new(0.0, &env, prop_dim, 1).is_none());
-        let mut z = PropNoise::new(0.5, &env, prop_dim, 1).unwrap();
+        assert!(PropNoise::new(0.0, 0.0, &env, prop_dim, 1).is_none());
+        let mut z = PropNoise::new(0.5, 0.0, &env, prop_dim, 1).unwrap();
         let mut want = vec![0.1f32; 3];
         want.extend([0.025f32; 3]);
         want.extend([0.005f32; 12]);
@@ -582,7 +645,7 @@ mod tests {
         // come back as the clean rows normalised, plus at most the noise.
         let norm = ObsNormalizer::new(od);
         let raw = env.observations().to_vec();
-        let noisy = z.rows(&raw, od, &norm).unwrap().to_vec();
+        let noisy = z.rows(&raw, od, &norm, |_| true).unwrap().to_vec();
         let mut clean = raw.clone();
         norm.normalize(&mut clean).unwrap();
         let raw = clean;
@@ -600,6 +663,55 @@ mod tests {
             }
         }
         assert!(moved >= 3 * 29, "noise on every noisy entry: {moved}");
+    }
+
+    /// `joint_offset_rad`: one offset per robot and joint, held while the episode lasts and
+    /// drawn anew when the robot restarts, on the joint positions only.
+    #[test]
+    fn the_joint_offset_holds_for_an_episode_and_is_redrawn_at_a_restart() {
+        let cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
+        let env = VecEnv::new(cfg, 3, 1, 0, false).unwrap();
+        let (od, nj) = (env.obs_dim(), env.num_joints());
+        let (prop_dim, _) = warl_sim::task::obs_dims(env.spec.cfg.task.kind, nj);
+        let (q_at, q_len) =
+            warl_sim::task::obs_segment(env.spec.cfg.task.kind, nj, JOINT_POSITION).unwrap();
+        let mut z = PropNoise::new(0.0, 0.05, &env, prop_dim, 1).unwrap();
+        let norm = ObsNormalizer::new(od);
+        let raw = env.observations().to_vec();
+        let mut clean = raw.clone();
+        norm.normalize(&mut clean).unwrap();
+        let shift =
+            |rows: &[f32]| -> Vec<f32> { rows.iter().zip(&clean).map(|(a, b)| a - b).collect() };
+        let first = shift(z.rows(&raw, od, &norm, |_| false).unwrap());
+        let held = shift(z.rows(&raw, od, &norm, |_| false).unwrap());
+        let redrawn = shift(z.rows(&raw, od, &norm, |i| i == 1).unwrap());
+        for i in 0..3 {
+            for j in 0..od {
+                let k = i * od + j;
+                if (q_at..q_at + q_len).contains(&j) {
+                    assert!(
+                        first[k].abs() <= 0.05 + 1e-6 && first[k] != 0.0,
+                        "robot {i} joint {j}: {}",
+                        first[k]
+                    );
+                    assert_eq!(
+                        first[k], held[k],
+                        "robot {i} entry {j}: held for the episode"
+                    );
+                    assert_eq!(
+                        first[k] == redrawn[k],
+                        i != 1,
+                        "robot {i} entry {j}: redrawn only at a restart"
+                    );
+                } else {
+                    assert!(
+                        first[k].abs() < 1e-6,
+                        "entry {j} is not a joint position: {}",
+                        first[k]
+                    );
+                }
+            }
+        }
     }
 
     /// Four Go2s on HurdleJump, goal episodes only, started at up to 0.5 m/s, no wrench: the
