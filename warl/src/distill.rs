@@ -625,14 +625,20 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 mod tests {
     use super::*;
 
-    /// The student's noise follows legged_gym's scales segment by segment, stays within them,
-    /// and leaves the rest of the row (o_priv, the teacher's) untouched.
-    #[test]
-    fn observation_noise_follows_the_segments_and_spares_o_priv() {
+    /// Three Go2s on HurdleJump, and their observation's width, joints and o_prop width.
+    fn three_go2s() -> (VecEnv, usize, usize, usize) {
         let cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
         let env = VecEnv::new(cfg, 3, 1, 0, false).unwrap();
         let (od, nj) = (env.obs_dim(), env.num_joints());
         let (prop_dim, _) = warl_sim::task::obs_dims(env.spec.cfg.task.kind, nj);
+        (env, od, nj, prop_dim)
+    }
+
+    /// The student's noise follows legged_gym's scales segment by segment, stays within them,
+    /// and leaves the rest of the row (o_priv, the teacher's) untouched.
+    #[test]
+    fn observation_noise_follows_the_segments_and_spares_o_priv() {
+        let (env, od, _, prop_dim) = three_go2s();
         assert!(PropNoise::new(0.0, 0.0, &env, prop_dim, 1).is_none());
         let mut z = PropNoise::new(0.5, 0.0, &env, prop_dim, 1).unwrap();
         let mut want = vec![0.1f32; 3];
@@ -669,10 +675,7 @@ mod tests {
     /// drawn anew when the robot restarts, on the joint positions only.
     #[test]
     fn the_joint_offset_holds_for_an_episode_and_is_redrawn_at_a_restart() {
-        let cfg = EnvConfig::load("go2", "hurdle-jump").unwrap();
-        let env = VecEnv::new(cfg, 3, 1, 0, false).unwrap();
-        let (od, nj) = (env.obs_dim(), env.num_joints());
-        let (prop_dim, _) = warl_sim::task::obs_dims(env.spec.cfg.task.kind, nj);
+        let (env, od, nj, prop_dim) = three_go2s();
         let (q_at, q_len) =
             warl_sim::task::obs_segment(env.spec.cfg.task.kind, nj, JOINT_POSITION).unwrap();
         let mut z = PropNoise::new(0.0, 0.05, &env, prop_dim, 1).unwrap();
