@@ -194,4 +194,26 @@ w = dither["base_omega_rms_rad_s"]
 assert abs(w["mujoco"][0] - w["rapier"][0]) < 0.3 * w["rapier"][0], w
 assert dither["joint_change_rad2"]["targets"] > 1.0 > dither["joint_change_rad2"]["mujoco"], dither
 PY
+# (7) `--ensemble`: students acting as one, their joint targets averaged. The student with
+# itself must act as the student alone (the same targets, step by step), and a member whose
+# inputs differ (the pose student's 6-entry command) is refused with a clear error.
+bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$tmp/rest.toml" --robot go2 \
+    --episodes 1 --trace "$tmp/alone.jsonl" --json > /dev/null
+bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --ensemble "$tmp/student.onnx" --task "$tmp/rest.toml" \
+    --robot go2 --episodes 1 --trace "$tmp/ensemble.jsonl" --json > "$tmp/ensemble.json"
+python3 - "$tmp/alone.jsonl" "$tmp/ensemble.jsonl" "$tmp/ensemble.json" <<'PY'
+import json, sys
+a, e = ([json.loads(l) for l in open(p)] for p in sys.argv[1:3])
+assert len(a) == len(e) > 50, (len(a), len(e))
+dq = max(abs(x - y) for ra, re in zip(a, e) for x, y in zip(ra["joint_targets"], re["joint_targets"]))
+assert dq < 1e-5, dq
+d = json.loads(open(sys.argv[3]).read().strip().splitlines()[-1])
+assert d["policy"].startswith("ensemble of 2"), d["policy"]
+print(f"ensemble of the student with itself: targets {dq:.2e} rad from the student's over {len(a)} steps")
+PY
+if bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --ensemble "$tmp/pose.onnx" --task "$tmp/rest.toml" \
+    --robot go2 --episodes 1 --json > /dev/null 2> "$tmp/ensemble.err"; then
+    echo "an ensemble with a member of other inputs ran" >&2; exit 1
+fi
+grep -q -- "--ensemble: every member" "$tmp/ensemble.err" || { cat "$tmp/ensemble.err" >&2; exit 1; }
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

@@ -605,6 +605,35 @@ class Policy:
         return self.sess.run(["actions", "q_ref"], feed)
 
 
+class Ensemble:
+    """`--ensemble`: several students of one recipe (distilled with different seeds) acting as
+    one, their joint targets averaged each step (the actions as well, for the imitation error).
+    A diagnosis of whether a student's MuJoCo failures are its own draw's (the seeds spread
+    0.38-0.795 at timeconst 0.005) or the recipe's; each member clips its own eq. (2), so at
+    saturated targets the mean differs from eq. (2) of the mean action."""
+
+    def __init__(self, members):
+        first = members[0]
+        for m in members[1:]:
+            if m.teacher or (m.history, m.prop, m.cmd_dim, m.odometry, m.attitude,
+                             m.velocity) != (first.history, first.prop, first.cmd_dim,
+                                             first.odometry, first.attitude, first.velocity):
+                raise UserError("--ensemble: every member must be a student with --policy's "
+                                "inputs (history, command, odometry, base velocity)")
+        self.members = members
+        for k in ("teacher", "odometry", "attitude", "velocity", "history", "prop", "cmd_dim",
+                  "task"):
+            setattr(self, k, getattr(first, k))
+        self.name = f"ensemble of {len(members)} ({first.name})"
+
+    def __call__(self, history, command, priv=None, velocity=None):
+        return self.run(history, command, priv, velocity)[1]
+
+    def run(self, history, command, priv=None, velocity=None):
+        outs = [m.run(history, command, priv, velocity) for m in self.members]
+        return (np.mean([o[0] for o in outs], axis=0), np.mean([o[1] for o in outs], axis=0))
+
+
 class Imitation:
     """`--teacher`: a student's disagreement with its teacher on the states the student visits
     in MuJoCo, as `warl eval --teacher` measures it in rapier: the DAgger loss (squared action
@@ -1158,6 +1187,9 @@ def parse_args(argv):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scene", required=True, help="`warl scene` JSON (warl-scene-v1)")
     p.add_argument("--policy", help="exported student policy (.onnx)")
+    p.add_argument("--ensemble", nargs="+", metavar="ONNX",
+                   help="more students of --policy's recipe: all act as one, their joint "
+                        "targets averaged (a diagnosis, not a deployable file)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--json", action="store_true", help="print one JSON line only")
@@ -1256,6 +1288,10 @@ def main(argv):
         raise UserError(f"task `{scene['task']['name']}` is of kind `{kind}`: not supported yet "
                         "(goal tasks only; --cross-check works for any task)")
     policy = Policy(args.policy, scene)
+    if args.ensemble:
+        if policy.teacher:
+            raise UserError("--ensemble: --policy is a joint policy; an ensemble is of students")
+        policy = Ensemble([policy] + [Policy(p, scene) for p in args.ensemble])
     if policy.task and policy.task != scene["task"]["name"]:
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
