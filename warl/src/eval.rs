@@ -72,6 +72,13 @@ pub struct PolicyArgs {
     /// Physics: the damping ratio of that contact, `Z` or `LO:HI` (rapier's nominal: 10).
     #[arg(long, value_parser = parse_interval)]
     pub contact_damping: Option<Interval>,
+    /// More `warl distill` students acting with --checkpoint's as one: each reads its own
+    /// o_prop history (its own normaliser, estimator and odometry) and their joint actions are
+    /// averaged every step. Students of one recipe distilled with different --seed spread
+    /// widely in MuJoCo (results/sim2sim/README.md); an ensemble asks how much of that spread
+    /// is each draw's own. `scripts/sim2sim.sh --ensemble` runs the same in MuJoCo.
+    #[arg(long, num_args = 1..)]
+    pub ensemble: Vec<PathBuf>,
 }
 
 /// `X` or `LO:HI` (a flag's interval for [`Randomization`]).
@@ -350,6 +357,9 @@ struct EvalReport {
     /// A student's DAgger iterations (checkpoint_iteration is then its teacher's).
     #[serde(skip_serializing_if = "Option::is_none")]
     distill_iterations: Option<u64>,
+    /// --ensemble: the students that acted with --checkpoint's, their actions averaged.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    ensemble: Vec<PathBuf>,
     task: String,
     robot: String,
 }
@@ -581,16 +591,22 @@ enum DriverKind {
         actions: Vec<f32>,
     },
     Student {
-        student: warl_policy::Student,
-        norm: ObsNormalizer,
-        hist: warl_policy::PropHistory,
-        commands: crate::distill::StudentCommands,
-        /// A `measured_velocity` student's velocity input (noise-free, as eval reads it).
-        velocity: Option<Box<crate::distill::StudentVelocity>>,
+        /// --checkpoint's student, then --ensemble's; their joint actions are averaged.
+        members: Vec<StudentMember>,
         prop_dim: usize,
         props: Vec<f32>,
         actions: Vec<f32>,
     },
+}
+
+/// One student and the inputs it reads, kept apart from the others of an ensemble.
+struct StudentMember {
+    student: warl_policy::Student,
+    norm: ObsNormalizer,
+    hist: warl_policy::PropHistory,
+    commands: crate::distill::StudentCommands,
+    /// A `measured_velocity` student's velocity input (noise-free, as eval reads it).
+    velocity: Option<Box<crate::distill::StudentVelocity>>,
 }
 
 impl Driver {
@@ -632,7 +648,8 @@ impl Driver {
         slot: impl Fn(&warl_policy::StudentDims) -> (usize, usize),
     ) -> &[f32] {
         match &self.kind {
-            DriverKind::Student { student, hist, .. } => {
+            DriverKind::Student { members, .. } => {
+                let StudentMember { student, hist, .. } = &members[0];
                 let d = student.dims();
                 let (offset, len) = slot(&d);
                 let at = i * d.input_dim() + offset;
@@ -643,6 +660,11 @@ impl Driver {
     }
 
     fn teacher(a: &PolicyArgs, cfg: EnvConfig, n: usize, threads: usize) -> Result<(Self, VecEnv)> {
+        anyhow::ensure!(
+            a.ensemble.is_empty(),
+            "--ensemble: --checkpoint {} is a training run; an ensemble is of `warl distill` students",
+            a.checkpoint.display()
+        );
         let (model, norm, meta) = crate::load::policy(&a.checkpoint, "--checkpoint")?;
         let has_wrench = model.has_wrench();
         anyhow::ensure!(
@@ -734,29 +756,45 @@ impl Driver {
                 "running a student on another task or robot than it was distilled on"
             );
         }
-        let d = student.dims();
         let (prop_dim, _) = warl_sim::task::obs_dims(cfg.task.kind, cfg.robot.num_joints());
         let mut env = VecEnv::new(cfg, n, threads, a.seed, false)?;
-        anyhow::ensure!(
-            d.prop_dim == prop_dim && d.num_joints == env.num_joints(),
-            "student expects o_prop {} / joints {}, task `{}` on `{}` has {prop_dim} / {}",
-            d.prop_dim,
-            d.num_joints,
-            a.task,
-            a.robot,
-            env.num_joints()
-        );
         env.set_wrench_source(WrenchSource::None);
         env.set_iteration(meta.teacher_iteration);
-        let commands = crate::distill::StudentCommands::new(meta.config.odometry, &env)?;
-        let velocity = crate::distill::StudentVelocity::new(&d, &env, 0.0, a.seed)?.map(Box::new);
-        let mut driver = Driver {
-            kind: DriverKind::Student {
+        let mut members = Vec::with_capacity(1 + a.ensemble.len());
+        let mut loaded = vec![(a.checkpoint.clone(), student, norm, meta.config.odometry)];
+        for path in &a.ensemble {
+            anyhow::ensure!(
+                crate::load::is_student(path),
+                "--ensemble {}: not a `warl distill` student (no student.json)",
+                path.display()
+            );
+            let (s, norm, m) = crate::load::student(path)?;
+            loaded.push((path.clone(), s, norm, m.config.odometry));
+        }
+        for (path, student, norm, odometry) in loaded {
+            let d = student.dims();
+            anyhow::ensure!(
+                d.prop_dim == prop_dim && d.num_joints == env.num_joints(),
+                "student {} expects o_prop {} / joints {}, task `{}` on `{}` has {prop_dim} / {}",
+                path.display(),
+                d.prop_dim,
+                d.num_joints,
+                a.task,
+                a.robot,
+                env.num_joints()
+            );
+            members.push(StudentMember {
+                commands: crate::distill::StudentCommands::new(odometry, &env)?,
+                velocity: crate::distill::StudentVelocity::new(&d, &env, 0.0, a.seed)?
+                    .map(Box::new),
+                hist: warl_policy::PropHistory::new(n, d),
                 student,
                 norm,
-                hist: warl_policy::PropHistory::new(n, d),
-                commands,
-                velocity,
+            });
+        }
+        let mut driver = Driver {
+            kind: DriverKind::Student {
+                members,
                 prop_dim,
                 props: vec![0.0f32; n * prop_dim],
                 actions: Vec::new(),
@@ -774,10 +812,7 @@ impl Driver {
     /// i's.
     fn push_history(&mut self, env: &VecEnv, restart: &dyn Fn(usize) -> bool) -> Result<()> {
         if let DriverKind::Student {
-            norm,
-            hist,
-            commands,
-            velocity,
+            members,
             prop_dim,
             props,
             ..
@@ -785,15 +820,18 @@ impl Driver {
         {
             let (n, od, pd) = (env.num_envs(), env.obs_dim(), *prop_dim);
             let obs = env.observations();
-            for i in 0..n {
-                props[i * pd..(i + 1) * pd].copy_from_slice(&obs[i * od..i * od + pd]);
-            }
-            norm.normalize(props)?;
-            hist.push_rows(props, pd, restart);
-            let dim = commands.dim();
-            hist.set_commands(&commands.next(env, obs, restart), dim)?;
-            if let Some(v) = velocity {
-                v.set(hist, obs, od)?;
+            for m in members {
+                for i in 0..n {
+                    props[i * pd..(i + 1) * pd].copy_from_slice(&obs[i * od..i * od + pd]);
+                }
+                m.norm.normalize(props)?;
+                m.hist.push_rows(props, pd, restart);
+                let dim = m.commands.dim();
+                m.hist
+                    .set_commands(&m.commands.next(env, obs, restart), dim)?;
+                if let Some(v) = &mut m.velocity {
+                    v.set(&mut m.hist, obs, od)?;
+                }
             }
         }
         Ok(())
@@ -833,12 +871,17 @@ impl Driver {
                 Ok(actions)
             }
             DriverKind::Student {
-                student,
-                hist,
-                actions,
-                ..
+                members, actions, ..
             } => {
-                *actions = student.act(hist.rows(), n)?;
+                *actions = members[0].student.act(members[0].hist.rows(), n)?;
+                for m in &members[1..] {
+                    let more = m.student.act(m.hist.rows(), n)?;
+                    actions.iter_mut().zip(&more).for_each(|(a, b)| *a += b);
+                }
+                let k = members.len() as f32;
+                if k > 1.0 {
+                    actions.iter_mut().for_each(|a| *a /= k);
+                }
                 Ok(actions)
             }
         }
@@ -1083,6 +1126,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         randomization,
         checkpoint_iteration: iteration,
         distill_iterations,
+        ensemble: a_policy.ensemble.clone(),
         task: a_policy.task.clone(),
         robot: a_policy.robot.clone(),
     };

@@ -293,6 +293,39 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         );
     }
 
+    // --ensemble: students acting as one, their joint actions averaged. The student with itself
+    // is the student alone, to the bit; with another student (student-more), the first step's
+    // actions (both start from the same settled state) are the mean of each one's own.
+    let report = |r: &Run| -> serde_json::Value {
+        assert!(r.status.success(), "eval:\n{}", r.stderr);
+        serde_json::from_str(r.stdout.trim().lines().last().unwrap()).unwrap()
+    };
+    let alone = report(&eval(&student, &[]));
+    let twice = report(&eval(&student, &["--ensemble", &student]));
+    for k in ["success_rate", "mean_return", "mean_final_position_error_m"] {
+        assert_eq!(alone[k], twice[k], "{k}: {alone} against {twice}");
+    }
+    assert_eq!(
+        twice["ensemble"].as_array().map(Vec::len),
+        Some(1),
+        "{twice}"
+    );
+    assert!(alone.get("ensemble").is_none(), "{alone}");
+    let more_s = more.display().to_string();
+    let first_actions = |checkpoint: &str, extra: &[&str]| -> Vec<f64> {
+        let path = tmp.path().join("first.jsonl");
+        let mut a = vec!["--trace", path.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        report(&eval(checkpoint, &a));
+        floats(&read_jsonl(&path)[0]["joint_actions"])
+    };
+    let (a, b) = (first_actions(&student, &[]), first_actions(&more_s, &[]));
+    let both = first_actions(&student, &["--ensemble", &more_s]);
+    assert_ne!(a, b, "two different students");
+    for ((x, y), m) in a.iter().zip(&b).zip(&both) {
+        assert!(((x + y) / 2.0 - m).abs() < 1e-5, "{a:?} {b:?} {both:?}");
+    }
+
     // Bad input: named, no panic, nothing saved lost.
     let before = std::fs::read(out.join("student.safetensors")).unwrap();
     for (what, r, want) in [
@@ -310,6 +343,16 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
             "--teacher that is a student",
             eval(&student, &["--teacher", &student]),
             "is a student; give the run directory of its teacher",
+        ),
+        (
+            "--ensemble on a joint policy",
+            eval(&teacher, &["--ensemble", &student]),
+            "an ensemble is of `warl distill` students",
+        ),
+        (
+            "--ensemble member that is a joint policy",
+            eval(&student, &["--ensemble", &teacher]),
+            "not a `warl distill` student",
         ),
         (
             "--history 0",
