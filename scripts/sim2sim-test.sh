@@ -194,7 +194,7 @@ w = dither["base_omega_rms_rad_s"]
 assert abs(w["mujoco"][0] - w["rapier"][0]) < 0.3 * w["rapier"][0], w
 assert dither["joint_change_rad2"]["targets"] > 1.0 > dither["joint_change_rad2"]["mujoco"], dither
 PY
-# (7) `--ensemble`: students acting as one, their joint targets averaged. The student with
+# (7) `--ensemble`: students acting as one, their mean actions through eq. (2). The student with
 # itself must act as the student alone (the same targets, step by step), and a member whose
 # inputs differ (the pose student's 6-entry command) is refused with a clear error.
 bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --task "$tmp/rest.toml" --robot go2 \

@@ -607,12 +607,11 @@ class Policy:
 
 class Ensemble:
     """`--ensemble`: several students of one recipe (distilled with different seeds) acting as
-    one, their joint targets averaged each step (the actions as well, for the imitation error).
-    A diagnosis of whether a student's MuJoCo failures are its own draw's (the seeds spread
-    0.38-0.795 at timeconst 0.005) or the recipe's; each member clips its own eq. (2), so at
-    saturated targets the mean differs from eq. (2) of the mean action."""
+    one: their mean actions through eq. (2), as `warl eval --ensemble` steps them. A diagnosis
+    of whether a student's MuJoCo failures are its own draw's (the seeds spread 0.38-0.795 at
+    timeconst 0.005) or the recipe's."""
 
-    def __init__(self, members):
+    def __init__(self, members, scene):
         first = members[0]
         for m in members[1:]:
             if m.teacher or (m.history, m.prop, m.cmd_dim, m.odometry, m.attitude,
@@ -625,13 +624,18 @@ class Ensemble:
                   "task"):
             setattr(self, k, getattr(first, k))
         self.name = f"ensemble of {len(members)} ({first.name})"
+        r = scene["robot"]
+        self.q_def, self.q_range, self.q_lo, self.q_hi = (
+            np.asarray(r[k], np.float32) for k in ("q_def", "q_range", "q_lo", "q_hi"))
+        self.lam = float(scene["sim"]["lambda_joint"])
 
     def __call__(self, history, command, priv=None, velocity=None):
         return self.run(history, command, priv, velocity)[1]
 
     def run(self, history, command, priv=None, velocity=None):
-        outs = [m.run(history, command, priv, velocity) for m in self.members]
-        return (np.mean([o[0] for o in outs], axis=0), np.mean([o[1] for o in outs], axis=0))
+        a = np.mean([m.run(history, command, priv, velocity)[0] for m in self.members], axis=0)
+        q_ref = self.q_def + self.q_range * np.clip(self.lam * a, -1.0, 1.0)
+        return a, np.clip(q_ref, self.q_lo, self.q_hi).astype(np.float32)
 
 
 class Imitation:
@@ -1188,8 +1192,8 @@ def parse_args(argv):
     p.add_argument("--scene", required=True, help="`warl scene` JSON (warl-scene-v1)")
     p.add_argument("--policy", help="exported student policy (.onnx)")
     p.add_argument("--ensemble", nargs="+", metavar="ONNX",
-                   help="more students of --policy's recipe: all act as one, their joint "
-                        "targets averaged (a diagnosis, not a deployable file)")
+                   help="more students of --policy's recipe: all act as one, their actions "
+                        "averaged (a diagnosis, not a deployable file; `warl eval --ensemble`)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--json", action="store_true", help="print one JSON line only")
@@ -1291,7 +1295,7 @@ def main(argv):
     if args.ensemble:
         if policy.teacher:
             raise UserError("--ensemble: --policy is a joint policy; an ensemble is of students")
-        policy = Ensemble([policy] + [Policy(p, scene) for p in args.ensemble])
+        policy = Ensemble([policy] + [Policy(p, scene) for p in args.ensemble], scene)
     if policy.task and policy.task != scene["task"]["name"]:
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
