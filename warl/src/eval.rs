@@ -586,7 +586,7 @@ enum DriverKind {
         norm: ObsNormalizer,
         has_wrench: bool,
         stochastic: bool,
-        rng: rand_chacha::ChaCha8Rng,
+        rng: Box<rand_chacha::ChaCha8Rng>,
         obs: Vec<f32>,
         actions: Vec<f32>,
     },
@@ -725,7 +725,7 @@ impl Driver {
             norm,
             has_wrench,
             stochastic: a.stochastic,
-            rng: <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed),
+            rng: Box::new(<rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed)),
             obs: vec![0.0f32; n * env.obs_dim()],
             actions: vec![0.0f32; n * env.action_dim()],
         };
@@ -857,7 +857,7 @@ impl Driver {
                 // as in training.
                 let replay = matches!(env.wrench_source(), WrenchSource::Replay { .. });
                 let (joint, wrench) = if *stochastic {
-                    let out = model.act(obs, n, rng, *has_wrench)?;
+                    let out = model.act(obs, n, rng.as_mut(), *has_wrench)?;
                     let w = if replay {
                         out.wrench_mean
                     } else {
