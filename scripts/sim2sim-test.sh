@@ -216,4 +216,32 @@ if bash scripts/sim2sim.sh --policy "$tmp/student.onnx" --ensemble "$tmp/pose.on
     echo "an ensemble with a member of other inputs ran" >&2; exit 1
 fi
 grep -q -- "--ensemble: every member" "$tmp/ensemble.err" || { cat "$tmp/ensemble.err" >&2; exit 1; }
+# (8) scripts/python/somersault_readout.py on real traces (rapier, deterministic): the committed
+# -drca HurdleJump student clears the hurdle by a front somersault (the base goes inverted and
+# turns 360 degrees in a goal episode it wins), the LedgeJump teacher at alpha 0 does not
+# (it rears up and lands: its pitch stays within 90 degrees). MuJoCo's trace is read, not judged.
+drca=results/hurdle-jump-go2-s4-drca
+"$WARL_BIN" eval --checkpoint "$drca/student-noise2" --task "$run/task.toml" --robot "$drca/go2-armature.toml" \
+    --episodes 1 --seed 2 --threads 1 --json --trace "$tmp/flip.jsonl" > "$tmp/flip.json"
+"$WARL_BIN" eval --checkpoint results/ledge-jump-go2-s4-drca --task results/ledge-jump-go2-s4/task.toml \
+    --robot "$drca/go2-armature.toml" --alpha 0 --episodes 1 --seed 2 --threads 1 --json \
+    --trace "$tmp/ledge.jsonl" > "$tmp/ledge.json"
+"$WARL_BIN" export --checkpoint "$drca/student-noise2" --task "$run/task.toml" --out "$tmp/drca.onnx" > /dev/null
+"$WARL_BIN" scene --task "$run/task.toml" --robot "$drca/go2-armature.toml" --open-loop > "$tmp/drca-scene.json"
+bash scripts/sim2sim.sh --policy "$tmp/drca.onnx" --scene "$tmp/drca-scene.json" --episodes 1 --seed 2 \
+    --substeps 5 --contact-timeconst 0.005 --json --trace "$tmp/flip-mujoco.jsonl" > "$tmp/flip-mujoco.json"
+"$root/target/sim2sim-venv/bin/python" scripts/python/somersault_readout.py "$tmp/flip-mujoco.jsonl"
+"$root/target/sim2sim-venv/bin/python" scripts/python/somersault_readout.py --json "$tmp/flip.jsonl" > "$tmp/flip.out"
+"$root/target/sim2sim-venv/bin/python" scripts/python/somersault_readout.py --json "$tmp/ledge.jsonl" > "$tmp/ledge.out"
+python3 - "$tmp/flip.out" "$tmp/ledge.out" <<'PY'
+import json, sys
+flip, ledge = (json.loads(open(p).read()) for p in sys.argv[1:3])
+f = flip["success"]
+assert f["episodes"] == 1 and f["inverted"] == 1, flip
+assert abs(f["median_theta_end_deg"] - 360) < 30 and f["median_theta_deg"][1] > 90, flip
+l = ledge["success"]
+assert l["episodes"] == 1 and l["inverted"] == 0, ledge
+assert max(abs(t) for t in l["median_theta_deg"]) < 90 and abs(l["median_theta_end_deg"]) < 30, ledge
+print(f"somersault readout: HurdleJump student turns {f['median_theta_end_deg']} deg, LedgeJump teacher {l['median_theta_end_deg']} deg")
+PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"
