@@ -24,6 +24,22 @@ done
 # closer (max |dz| 0.015 m against 0.038 m at 5 ms; results/sim2sim/README.md, session 24).
 bash scripts/sim2sim.sh --task results/hurdle-jump-go2-s4/task.toml --robot go2 --cross-check \
     --substeps 5 --json
+# Menagerie's contact options (elliptic cones, impratio 100) reach the compiled model: the
+# environment note reads them back from it (HurdleJump's students fail more under them,
+# results/sim2sim/README.md, session 45).
+bash scripts/sim2sim.sh --task hurdle-jump --robot go2 --cross-check --cone elliptic --impratio 100 \
+    --envs-note --json > "$tmp/cone.json"
+python3 - "$tmp/cone.json" <<'PY'
+import json, sys
+d = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+assert (d["cone"], d["impratio"]) == ("elliptic", 100.0), d
+assert any("elliptic cone, impratio 100," in n for n in d["envs_note"]), d["envs_note"]
+PY
+if bash scripts/sim2sim.sh --task hurdle-jump --robot go2 --cross-check --impratio 0.5 --json \
+    > /dev/null 2> "$tmp/impratio.err"; then
+    echo "sim2sim-test: --impratio 0.5 was accepted" >&2; exit 1
+fi
+grep -q -- "--impratio must be >= 1" "$tmp/impratio.err"
 # KLEIYN (configs/robots/kleiyn.toml, 8 solver iterations): base heights within 5 cm over the
 # same scripts (its jump: 0.024 m; at 4 iterations 0.099 m; docs/kleiyn.md). Its odometry
 # check is reported, not asserted: no KLEIYN student integrates odometry (0.064 m on its jump).
@@ -243,5 +259,23 @@ l = ledge["success"]
 assert l["episodes"] == 1 and l["inverted"] == 0, ledge
 assert max(abs(t) for t in l["median_theta_deg"]) < 90 and abs(l["median_theta_end_deg"]) < 30, ledge
 print(f"somersault readout: HurdleJump student turns {f['median_theta_end_deg']} deg, LedgeJump teacher {l['median_theta_end_deg']} deg")
+PY
+# (9) Contacts in the traces (`feet_in_contact`, `link_contacts`: Table II's N_contact), both
+# engines: the settled stance stands on its four feet with no link down; rapier's somersault
+# (the same seed-2 episode as (8)) comes down on its links, nose first, and rolls onto its feet
+# (results/sim2sim/README.md, "The thigh on the hurdle"); MuJoCo's landing is printed.
+"$root/target/sim2sim-venv/bin/python" scripts/python/somersault_readout.py --json "$tmp/flip-mujoco.jsonl" > "$tmp/flip-mujoco.out"
+python3 - "$tmp/flip.jsonl" "$tmp/flip-mujoco.jsonl" "$tmp/flip.out" "$tmp/flip-mujoco.out" <<'PY'
+import json, sys
+for trace in sys.argv[1:3]:
+    first = json.loads(open(trace).readline())
+    assert (first["feet_in_contact"], first["link_contacts"]) == (4, 0), (trace, first)
+rapier, mujoco = (json.loads(open(p).read()) for p in sys.argv[3:5])
+r = rapier["success"]
+assert r["median_landing_links_only"] >= 5 and r["median_landing_feet_only"] <= 2, rapier
+m = mujoco["success"] if mujoco["success"]["episodes"] else mujoco["failure"]
+print(f"landing, steps of 15 on links only / feet only: rapier {r['median_landing_links_only']} / "
+      f"{r['median_landing_feet_only']}, MuJoCo {m['median_landing_links_only']} / "
+      f"{m['median_landing_feet_only']} (strike: {m['strike']})")
 PY
 echo "sim2sim-test: PASS in $(( $(date +%s) - t0 )) s"

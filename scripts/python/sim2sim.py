@@ -66,8 +66,10 @@ def envs_note(world):
         "uses rapier impulse joints between separate link bodies, solved with "
         f"{world.scene['sim'].get('solver_iterations', '?')} iterations per step, so its joints "
         "can stretch a little under large torques",
-        "contact: MuJoCo soft contacts (default solref/solimp, no margin, pyramidal cone, "
-        "Newton solver; feet creep a little under load) vs rapier's impulse contacts",
+        "contact: MuJoCo soft contacts (default solref/solimp, no margin, "
+        f"{'elliptic' if world.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else 'pyramidal'}"
+        f" cone, impratio {world.model.opt.impratio:g}, Newton solver; feet creep a little "
+        "under load) vs rapier's impulse contacts",
         f"friction ({world.friction_rule}): robot-terrain coefficient {f['mujoco']} in MuJoCo, "
         f"{f['rapier']} in rapier (MuJoCo combines two geoms by max unless one has the higher "
         "priority, rapier by average)",
@@ -207,7 +209,7 @@ class World:
     """The compiled scene, its index maps, the PD law and the settled episode-start snapshot."""
 
     def __init__(self, scene, friction_rule="max", contact_timeconst=None, noslip_iterations=0,
-                 substeps=1, limit_timeconst=None, armature=None):
+                 substeps=1, limit_timeconst=None, armature=None, cone="pyramidal", impratio=1.0):
         self.scene = scene
         self.substeps = substeps
         r, sim = scene["robot"], scene["sim"]
@@ -215,7 +217,8 @@ class World:
         self.friction_rule = friction_rule
         self.model, self.contact_friction = self._compile(scene, friction_rule,
                                                           contact_timeconst, noslip_iterations,
-                                                          substeps, limit_timeconst, armature)
+                                                          substeps, limit_timeconst, armature,
+                                                          cone, impratio)
         m = self.model
         self.n = len(r["joints"])
         self.q_def = np.asarray(r["q_def"], float)
@@ -268,7 +271,7 @@ class World:
 
     @staticmethod
     def _compile(scene, friction_rule, contact_timeconst=None, noslip_iterations=0, substeps=1,
-                 limit_timeconst=None, armature=None):
+                 limit_timeconst=None, armature=None, cone="pyramidal", impratio=1.0):
         """MJCF + terrain boxes + a light. The robot's geoms collide with the terrain only.
         Returns the model and the robot-terrain friction coefficients in effect (MuJoCo's and
         rapier's, one per distinct robot geom friction)."""
@@ -286,6 +289,12 @@ class World:
             # it (results/sim2sim/README.md, "The settled stance").
             spec.option.noslip_iterations = noslip_iterations
         spec.option.gravity = [0.0, 0.0, -9.81]
+        # MuJoCo's friction cone and the weight of friction against normal forces in the
+        # solver. Menagerie's Go2 (and MuJoCo Playground's legged scenes) ship
+        # cone="elliptic" impratio="100" (stiffer friction, less slip of a loaded foot).
+        spec.option.cone = (mujoco.mjtCone.mjCONE_ELLIPTIC if cone == "elliptic"
+                            else mujoco.mjtCone.mjCONE_PYRAMIDAL)
+        spec.option.impratio = float(impratio)
         if limit_timeconst is not None:
             # MuJoCo's joint limits are soft constraints (solreflimit, 0.02 s by default);
             # rapier's impulse-joint limits are close to hard. Policies that drive joints into
@@ -437,6 +446,16 @@ class World:
         rot = np.empty(9)
         mujoco.mju_quat2Mat(rot, quat)
         return p, quat, rot.reshape(3, 3)
+
+    def touching(self, d):
+        """(feet, links) touching the terrain: the feet and the other robot geoms (Table II's
+        N_contact) with an active contact, each counted once, as physics.rs counts colliders."""
+        m, feet, links = self.model, set(), set()
+        for c in d.contact[:d.ncon]:
+            for g, other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                if m.geom_contype[g] == ROBOT_BIT and m.geom_contype[other] == TERRAIN_BIT:
+                    (feet if g in self.feet else links).add(int(g))
+        return len(feet), len(links)
 
     def sane(self, d):
         """False for a non-finite state or one MuJoCo flagged (it resets such a state)."""
@@ -846,8 +865,11 @@ def run_episodes(world, policy, scene, plans, batch, record_first, trace=None, i
                     q_ref = teacher_q.astype(float)
             if trace is not None and b0 == 0 and active[0]:
                 # As `warl eval --trace`: the o_prop the policy read, the base, its q_ref.
+                feet, links = world.touching(datas[0])
                 row = {"step": step - 1,
                        "base_pos_m": world.base_pose(datas[0])[0].tolist(),
+                       "feet_in_contact": feet,
+                       "link_contacts": links,
                        "o_prop": hist[0, -1].tolist(),
                        "joint_targets": q_ref[0].tolist(),
                        "joint_actions": actions[0].tolist()}
@@ -1002,6 +1024,8 @@ def summarise(results, scene, world, args, wall_s, episodes_s, policy):
         "limit_timeconst_s": args.limit_timeconst,
         "armature": args.armature,
         "noslip_iterations": args.noslip_iterations,
+        "cone": args.cone,
+        "impratio": args.impratio,
         "substeps": args.substeps,
         "contact_friction": world.contact_friction,
         "policy": policy.name,
@@ -1217,6 +1241,12 @@ def parse_args(argv):
     p.add_argument("--noslip-iterations", type=int, default=0,
                    help="MuJoCo noslip solver iterations (default 0, MuJoCo's): no tangential "
                         "creep of loaded contacts, as rapier's friction")
+    p.add_argument("--cone", choices=["pyramidal", "elliptic"], default="pyramidal",
+                   help="MuJoCo friction cone (default pyramidal, MuJoCo's; Menagerie's Go2 uses "
+                        "elliptic)")
+    p.add_argument("--impratio", type=float, default=1.0,
+                   help="MuJoCo's frictional-to-normal constraint impedance ratio (default 1, "
+                        "MuJoCo's; Menagerie's Go2 uses 100 with elliptic cones)")
     p.add_argument("--armature", type=float, default=None,
                    help="set MuJoCo's armature (reflected rotor inertia, kg m^2) on every hinge "
                         "(default: the MJCF's; warl's robot files have none): a diagnosis")
@@ -1254,6 +1284,8 @@ def parse_args(argv):
         p.error("--substeps must be >= 1")
     if a.noslip_iterations < 0:
         p.error("--noslip-iterations must be >= 0")
+    if not a.impratio >= 1.0:
+        p.error("--impratio must be >= 1 (MuJoCo clamps smaller values to 1)")
     return a
 
 
@@ -1263,12 +1295,15 @@ def main(argv):
     scene = load_scene(args.scene)
     if args.cross_check:
         world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                      args.substeps, args.limit_timeconst, args.armature)
+                      args.substeps, args.limit_timeconst, args.armature, args.cone,
+                      args.impratio)
         if args.replay:
             scene = {**scene, "open_loop": [trace_script(args.replay, world)]}
         out = cross_check(world, scene)
         out["friction_rule"] = args.friction
         out["noslip_iterations"] = args.noslip_iterations
+        out["cone"] = args.cone
+        out["impratio"] = args.impratio
         out["substeps"] = args.substeps
         out["contact_friction"] = world.contact_friction
         out["wall_s"] = round(time.perf_counter() - t0, 3)
@@ -1300,7 +1335,7 @@ def main(argv):
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
     world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                  args.substeps, args.limit_timeconst, args.armature)
+                  args.substeps, args.limit_timeconst, args.armature, args.cone, args.impratio)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)

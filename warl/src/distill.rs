@@ -64,6 +64,10 @@ pub struct DistillArgs {
     /// Overrides the task's `reset_velocity_noise_m_s` (as in `warl eval`).
     #[arg(long)]
     pub reset_velocity_noise: Option<f32>,
+    /// rapier solver iterations to distil at (default: what the teacher was trained with, from
+    /// its run.json). Recorded in student.json; `warl eval` of the student uses it.
+    #[arg(long)]
+    pub solver_iterations: Option<usize>,
     /// No progress bar (logs only).
     #[arg(long)]
     pub no_progress: bool,
@@ -358,15 +362,16 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let (task, robot) = teacher_task(&a)?;
     let mut env_cfg = EnvConfig::load(&robot, &task)?;
     crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;
-    // The teacher's physics (its run.json), as eval does.
+    // The teacher's physics (its run.json), as eval does, unless --solver-iterations.
     crate::physics::apply(
         &mut env_cfg,
-        None,
-        Some(&crate::load::trained_in(&a.teacher)),
+        a.solver_iterations,
+        crate::physics::recorded_solver_iterations(&crate::load::trained_in(&a.teacher))?,
     )?;
     // The config's `[randomization]` (off by default): the student learns the teacher's
     // labels under physics drawn per episode.
     env_cfg.sim.randomization = randomization.clone();
+    let solver_iterations = env_cfg.sim.solver_iterations;
     let (prop_dim, _) = warl_sim::task::obs_dims(env_cfg.task.kind, env_cfg.robot.num_joints());
     // The estimator's target: the base velocity in the teacher's normalised observation.
     let (est_at, est_len) = warl_sim::task::obs_segment(
@@ -538,7 +543,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
             (&task, &robot),
             dagger.student(),
             &prop_norm,
-            (&cfg, &randomization),
+            (&cfg, &randomization, solver_iterations),
             (meta.iteration, it + 1),
         )?;
     }
@@ -587,7 +592,7 @@ fn save(
     (task, robot): (&str, &str),
     student: &Student,
     norm: &ObsNormalizer,
-    (cfg, randomization): (&DistillConfig, &Randomization),
+    (cfg, randomization, solver_iterations): (&DistillConfig, &Randomization, usize),
     (teacher_iteration, iterations): (u64, u64),
 ) -> Result<()> {
     let weights = "student.safetensors";
@@ -602,6 +607,7 @@ fn save(
         iterations,
         config: cfg.clone(),
         randomization: randomization.clone(),
+        solver_iterations: Some(solver_iterations),
         task: task.to_string(),
         robot: robot.to_string(),
     };

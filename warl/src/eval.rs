@@ -286,6 +286,11 @@ pub struct TraceStep {
     /// Feet touching the terrain at the start of the step, and the phase they say:
     /// `stance` (some) or `flight` (none).
     pub feet_in_contact: u32,
+    /// Non-foot links touching the terrain at the start of the step (Table II's N_contact):
+    /// a knee or thigh on a hurdle's top is a contact the two engines may meet differently
+    /// (0 in older traces).
+    #[serde(default)]
+    pub link_contacts: u32,
     pub phase: String,
     /// Where the wrench came from: `none`, `policy` (alpha) or `replay` (scale).
     pub wrench_source: String,
@@ -558,7 +563,7 @@ pub fn env_config(a: &PolicyArgs) -> Result<EnvConfig> {
     crate::physics::apply(
         &mut cfg,
         a.solver_iterations,
-        Some(&crate::load::trained_in(&a.checkpoint)),
+        crate::load::trained_solver_iterations(&a.checkpoint)?,
     )?;
     let r = &mut cfg.sim.randomization;
     r.friction = a.friction;
@@ -1024,6 +1029,7 @@ fn trace_step(env: &VecEnv, action: &[f32], own: &[f32]) -> TraceStep {
             env.observations()[..prop].to_vec()
         },
         feet_in_contact: feet,
+        link_contacts: e.rw.link_contacts(),
         phase: if feet > 0 { "stance" } else { "flight" }.into(),
         wrench_source: match env.wrench_source() {
             WrenchSource::None => "none",

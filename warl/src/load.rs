@@ -77,6 +77,19 @@ pub fn trained_in(checkpoint: &Path) -> PathBuf {
         .to_path_buf()
 }
 
+/// The rapier solver iterations `checkpoint` (a run or a student) was trained with: a
+/// student's own record, else its teacher's (or the run's) run.json; `None` without either.
+pub fn trained_solver_iterations(checkpoint: &Path) -> Result<Option<usize>> {
+    if is_student(checkpoint) {
+        if let Ok((_, _, meta)) = student(checkpoint) {
+            if meta.solver_iterations.is_some() {
+                return Ok(meta.solver_iterations);
+            }
+        }
+    }
+    crate::physics::recorded_solver_iterations(&trained_in(checkpoint))
+}
+
 /// `student.json`: what `warl eval --checkpoint` needs besides the weights.
 #[derive(Debug, Serialize, Deserialize)]
 pub struct StudentMeta {
@@ -92,6 +105,10 @@ pub struct StudentMeta {
     /// The physics randomisation it was distilled under (absent: none).
     #[serde(default, skip_serializing_if = "Randomization::is_off")]
     pub randomization: Randomization,
+    /// rapier solver iterations it was distilled at (absent in students before session 45:
+    /// their teacher's, which they were always distilled at).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solver_iterations: Option<usize>,
     pub task: String,
     pub robot: String,
 }

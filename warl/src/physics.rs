@@ -41,14 +41,11 @@ pub fn recorded_solver_iterations(run_dir: &Path) -> Result<Option<usize>> {
     }
 }
 
-/// Sets `cfg`'s solver iterations: `flag` if given, else what the run in `run_dir` was
-/// trained with (if it has a run.json), else the config's own (configs/sim.toml or the robot
-/// file).
-pub fn apply(cfg: &mut EnvConfig, flag: Option<usize>, run_dir: Option<&Path>) -> Result<()> {
-    let recorded = match run_dir {
-        Some(d) => recorded_solver_iterations(d)?,
-        None => None,
-    };
+/// Sets `cfg`'s solver iterations: `flag` if given, else `recorded` (what the policy was
+/// trained or distilled with: [`recorded_solver_iterations`],
+/// [`crate::load::trained_solver_iterations`]), else the config's own (configs/sim.toml or the
+/// robot file).
+pub fn apply(cfg: &mut EnvConfig, flag: Option<usize>, recorded: Option<usize>) -> Result<()> {
     if let Some(n) = flag.or(recorded) {
         if n != cfg.sim.solver_iterations {
             info!(
@@ -57,7 +54,7 @@ pub fn apply(cfg: &mut EnvConfig, flag: Option<usize>, run_dir: Option<&Path>) -
                 source = if flag.is_some() {
                     "flag"
                 } else {
-                    "the run's run.json"
+                    "what the policy was trained with"
                 },
                 "rapier solver iterations"
             );
@@ -107,9 +104,10 @@ mod tests {
         let default = cfg.sim.solver_iterations;
         apply(&mut cfg, None, None).unwrap();
         assert_eq!(cfg.sim.solver_iterations, default);
-        apply(&mut cfg, None, Some(old.path())).unwrap();
+        let recorded = recorded_solver_iterations(old.path()).unwrap();
+        apply(&mut cfg, None, recorded).unwrap();
         assert_eq!(cfg.sim.solver_iterations, LEGACY_SOLVER_ITERATIONS);
-        apply(&mut cfg, Some(8), Some(old.path())).unwrap();
+        apply(&mut cfg, Some(8), recorded).unwrap();
         assert_eq!(cfg.sim.solver_iterations, 8);
         assert!(apply(&mut cfg, Some(0), None).is_err());
     }

@@ -303,7 +303,7 @@ impl RunArgs {
         crate::physics::apply(
             &mut env,
             self.solver_iterations,
-            Some(&self.runs_dir.join(&self.run)),
+            crate::physics::recorded_solver_iterations(&self.runs_dir.join(&self.run))?,
         )?;
         env.sim.randomization = train.randomization.clone();
         env.rewards.target_rate = train.regularization.target_rate;

@@ -113,6 +113,8 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
             &out2,
             "--iterations",
             "1",
+            "--solver-iterations",
+            "3",
             "--no-progress",
         ]),
         tmp.path(),
@@ -121,6 +123,9 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     assert!(r.status.success(), "distill without --task:\n{}", r.stderr);
     let meta2 = read_json(&tmp.join("student2/student.json"));
     assert_eq!(meta2["task"], "reach", "{meta2}");
+    // --solver-iterations is recorded, and the teacher's (configs/sim.toml's 4) otherwise.
+    assert_eq!(meta2["solver_iterations"].as_u64(), Some(3), "{meta2}");
+    assert_eq!(meta["solver_iterations"].as_u64(), Some(4), "{meta}");
 
     let eval = |checkpoint: &str, extra: &[&str]| {
         let mut a = args(&[
@@ -155,6 +160,13 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
         Some(2),
         "the teacher's: {rep}"
     );
+    // The solver the student was distilled at: the teacher's, or its own --solver-iterations.
+    assert_eq!(rep["solver_iterations"].as_u64(), Some(4), "{rep}");
+    let r = eval(&out2, &[]);
+    assert!(r.status.success(), "eval of student2:\n{}", r.stderr);
+    let rep2: serde_json::Value =
+        serde_json::from_str(r.stdout.trim().lines().last().unwrap()).unwrap();
+    assert_eq!(rep2["solver_iterations"].as_u64(), Some(3), "{rep2}");
 
     // --teacher: the student's imitation error on its own states, in windows of 25 steps
     // (reach episodes are 4 s = 200 steps: at most eight windows), the DAgger loss's units.

@@ -199,6 +199,8 @@ fn train_then_eval_and_plot() {
             ["stance", "flight"].contains(&s["phase"].as_str().unwrap()),
             "{s}"
         );
+        // N_contact: the Go2's non-foot collision shapes (trunk, thighs, calves) on the ground.
+        assert!(s["link_contacts"].as_u64().is_some_and(|n| n <= 9), "{s}");
     }
     assert!(steps
         .iter()
