@@ -105,8 +105,8 @@ pub struct StudentMeta {
     /// The physics randomisation it was distilled under (absent: none).
     #[serde(default, skip_serializing_if = "Randomization::is_off")]
     pub randomization: Randomization,
-    /// rapier solver iterations it was distilled at (absent in students before session 45:
-    /// their teacher's, which they were always distilled at).
+    /// rapier solver iterations it was distilled at (absent in older students, which were
+    /// always distilled at their teacher's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solver_iterations: Option<usize>,
     pub task: String,
