@@ -1289,14 +1289,18 @@ def parse_args(argv):
     return a
 
 
+def world_from_args(scene, args):
+    """The World the command line asks for (the physics flags, one place)."""
+    return World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
+                 args.substeps, args.limit_timeconst, args.armature, args.cone, args.impratio)
+
+
 def main(argv):
     t0 = time.perf_counter()
     args = parse_args(argv)
     scene = load_scene(args.scene)
     if args.cross_check:
-        world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                      args.substeps, args.limit_timeconst, args.armature, args.cone,
-                      args.impratio)
+        world = world_from_args(scene, args)
         if args.replay:
             scene = {**scene, "open_loop": [trace_script(args.replay, world)]}
         out = cross_check(world, scene)
@@ -1334,8 +1338,7 @@ def main(argv):
     if policy.task and policy.task != scene["task"]["name"]:
         print(f"sim2sim: warning: policy `{args.policy}` was trained on task `{policy.task}`,"
               f" the scene is `{scene['task']['name']}`", file=sys.stderr)
-    world = World(scene, args.friction, args.contact_timeconst, args.noslip_iterations,
-                  args.substeps, args.limit_timeconst, args.armature, args.cone, args.impratio)
+    world = world_from_args(scene, args)
     plans = plan_episodes(world, scene, args.episodes, args.seed)
     t1 = time.perf_counter()
     record = bool(args.video or args.filmstrip)

@@ -65,7 +65,7 @@ pub fn policy(p: &Path, flag: &str) -> Result<(ActorCritic, ObsNormalizer, Check
 /// teacher's (student.json `teacher`).
 pub fn trained_in(checkpoint: &Path) -> PathBuf {
     if is_student(checkpoint) {
-        if let Ok((_, _, meta)) = student(checkpoint) {
+        if let Ok(meta) = student_meta(checkpoint) {
             return meta.teacher;
         }
     }
@@ -81,10 +81,11 @@ pub fn trained_in(checkpoint: &Path) -> PathBuf {
 /// student's own record, else its teacher's (or the run's) run.json; `None` without either.
 pub fn trained_solver_iterations(checkpoint: &Path) -> Result<Option<usize>> {
     if is_student(checkpoint) {
-        if let Ok((_, _, meta)) = student(checkpoint) {
-            if meta.solver_iterations.is_some() {
-                return Ok(meta.solver_iterations);
-            }
+        if let Some(n) = student_meta(checkpoint)
+            .ok()
+            .and_then(|m| m.solver_iterations)
+        {
+            return Ok(Some(n));
         }
     }
     crate::physics::recorded_solver_iterations(&trained_in(checkpoint))
@@ -115,13 +116,17 @@ pub struct StudentMeta {
 
 pub use warl_policy::student::FORMAT as STUDENT_FORMAT;
 
-/// A student saved by `warl distill`, from its directory or its student.json.
-pub fn student(p: &Path) -> Result<(Student, ObsNormalizer, StudentMeta)> {
-    let json = if p.is_dir() {
+fn student_json(p: &Path) -> PathBuf {
+    if p.is_dir() {
         p.join("student.json")
     } else {
         p.to_path_buf()
-    };
+    }
+}
+
+/// A student's student.json alone (no weights read): what it was distilled from and with.
+pub fn student_meta(p: &Path) -> Result<StudentMeta> {
+    let json = student_json(p);
     let meta: StudentMeta = serde_json::from_slice(
         &std::fs::read(&json).with_context(|| format!("reading {}", json.display()))?,
     )
@@ -132,6 +137,13 @@ pub fn student(p: &Path) -> Result<(Student, ObsNormalizer, StudentMeta)> {
         json.display(),
         meta.format
     );
+    Ok(meta)
+}
+
+/// A student saved by `warl distill`, from its directory or its student.json.
+pub fn student(p: &Path) -> Result<(Student, ObsNormalizer, StudentMeta)> {
+    let json = student_json(p);
+    let meta = student_meta(p)?;
     let dir = json.parent().unwrap_or(Path::new("."));
     let w = dir.join(&meta.weights_file);
     let student = Student::from_safetensors_bytes(
