@@ -64,8 +64,9 @@ pub struct DistillArgs {
     /// Overrides the task's `reset_velocity_noise_m_s` (as in `warl eval`).
     #[arg(long)]
     pub reset_velocity_noise: Option<f32>,
-    /// rapier solver iterations to distil at (default: what the teacher was trained with, from
-    /// its run.json). Recorded in student.json; `warl eval` of the student uses it.
+    /// rapier solver iterations to distil at (default: what the --init student was distilled
+    /// at, else what the teacher was trained with, from its run.json). Recorded in
+    /// student.json; `warl eval` of the student uses it.
     #[arg(long)]
     pub solver_iterations: Option<usize>,
     /// No progress bar (logs only).
@@ -362,12 +363,13 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let (task, robot) = teacher_task(&a)?;
     let mut env_cfg = EnvConfig::load(&robot, &task)?;
     crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;
-    // The teacher's physics (its run.json), as eval does, unless --solver-iterations.
-    crate::physics::apply(
-        &mut env_cfg,
-        a.solver_iterations,
-        crate::physics::recorded_solver_iterations(&crate::load::trained_in(&a.teacher))?,
-    )?;
+    // The physics the policy being trained was trained with, unless --solver-iterations: an
+    // --init student's own record, else the teacher's run.json (as eval does).
+    let recorded = match &a.init {
+        Some(init) => crate::load::trained_solver_iterations(init)?,
+        None => crate::physics::recorded_solver_iterations(&crate::load::trained_in(&a.teacher))?,
+    };
+    crate::physics::apply(&mut env_cfg, a.solver_iterations, recorded)?;
     // The config's `[randomization]` (off by default): the student learns the teacher's
     // labels under physics drawn per episode.
     env_cfg.sim.randomization = randomization.clone();

@@ -274,6 +274,19 @@ fn distill_a_student_from_a_trained_teacher_and_evaluate_it() {
     );
     let meta_more = read_json(&more.join("student.json"));
     assert_eq!(meta_more["iterations"].as_u64(), Some(8), "{meta_more}");
+    // --init goes on at the solver iterations the student was distilled at (student2's 3),
+    // not at the teacher's 4.
+    let r = distill_to(
+        &tmp.join("student2-more"),
+        &["--init", &out2, "--iterations", "1"],
+    );
+    assert!(r.status.success(), "distill --init student2:\n{}", r.stderr);
+    let meta2_more = read_json(&tmp.join("student2-more/student.json"));
+    assert_eq!(
+        meta2_more["solver_iterations"].as_u64(),
+        Some(3),
+        "{meta2_more}"
+    );
     for (what, r, want) in [
         (
             "--init of another shape",
