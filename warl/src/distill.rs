@@ -365,10 +365,7 @@ pub fn run(a: DistillArgs) -> Result<()> {
     crate::eval::override_reset_velocity_noise(&mut env_cfg, a.reset_velocity_noise)?;
     // The physics the policy being trained was trained with, unless --solver-iterations: an
     // --init student's own record, else the teacher's run.json (as eval does).
-    let recorded = match &a.init {
-        Some(init) => crate::load::trained_solver_iterations(init)?,
-        None => crate::physics::recorded_solver_iterations(&crate::load::trained_in(&a.teacher))?,
-    };
+    let recorded = crate::load::trained_solver_iterations(a.init.as_deref().unwrap_or(&a.teacher))?;
     crate::physics::apply(&mut env_cfg, a.solver_iterations, recorded)?;
     // The config's `[randomization]` (off by default): the student learns the teacher's
     // labels under physics drawn per episode.
